@@ -1,0 +1,22 @@
+# Two commands do all the set-up on a fresh machine (each creates .venv when missing):
+#   make demo   the main job: ToyVID -> base detector -> SSGA finetune -> leaderboard
+#   make test   the test suite (CPU, minutes)
+PYTHON_BIN := .venv/bin/python
+PYTEST_ARGS ?=
+
+.PHONY: env test test-all demo clean
+
+env:
+	@bash tools/setup_env.sh
+
+test: env
+	$(PYTHON_BIN) -m pytest tests -m "not slow" -q $(PYTEST_ARGS)
+
+test-all: env
+	$(PYTHON_BIN) -m pytest tests -q $(PYTEST_ARGS)
+
+demo: env
+	bash tools/run_toy_demo.sh
+
+clean:
+	rm -rf work_dirs data/toy_vid .pytest_cache
