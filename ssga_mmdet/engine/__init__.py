@@ -1,0 +1,3 @@
+from .dynamic_stop_hook import DynamicStopHook
+
+__all__ = ['DynamicStopHook']

@@ -1,0 +1,4 @@
+from .base import DetectorAdapter
+from .detr_family import DETRFamilyAdapter
+
+__all__ = ['DetectorAdapter', 'DETRFamilyAdapter']

@@ -1,0 +1,322 @@
+"""Two-stage detectors (Faster R-CNN, Cascade R-CNN and other ``TwoStageDetector`` with an
+RPN and a shared-FC bbox head) through mmdet's RPN head, RoI extractor and bbox head.
+
+The objects are the top ``num_objects`` RPN proposals, not all of them (cost: one stage on
+1000 proposals at D = 1024 is ~13 GFLOPs, on 300 a third of that). Per object:
+
+    dE_0  the bbox head's shared-FC feature (ConvFCBBoxHead's shared convs/fcs, before fc_cls
+          and fc_reg), e.g. 1024-d for Shared2FCBBoxHead
+    C_0   its cls_score (fc_cls(dE_0)), background last
+    B_0   the proposal regressed by the head for its best foreground class (Cascade's
+          ``regress_by_class``), absolute x1y1x2y2 input pixels: ``to_xyxy`` is the identity
+
+Cascade R-CNN runs its stages 0..S-2 on the objects as its own ``_refine_roi`` does; the last
+cascade stage gives dE_0, C_0 and B_0 (its boxes are the cascade's final boxes). At prediction
+the cascade's score ensemble is kept: the final logits are the mean of the earlier cascade
+stages' logits and of the last logits (C_0 or an SSGA stage's), so an untrained SSGA stage
+reproduces the cascade's own scores. Faster R-CNN is the case S = 1.
+
+SSGA stages regress class-agnostic deltas on B_{i-1} with the head's own ``bbox_coder``
+(DeltaXYWHBBoxCoder with its target means/stds), clipped to the image; their loss is the bbox
+head's loss on targets from the detector's R-CNN assigner and sampler applied to B_{i-1}
+(Cascade R-CNN's per-stage training; the last cascade stage's train_cfg for Cascade).
+"""
+import copy
+from typing import Dict, List, Optional, Tuple
+
+import torch
+from mmdet.models.roi_heads import CascadeRoIHead
+from mmdet.models.roi_heads.bbox_heads import ConvFCBBoxHead
+from mmdet.models.task_modules.samplers import OHEMSampler, ScoreHLRSampler
+from mmdet.models.utils import unpack_gt_instances
+from mmdet.registry import TASK_UTILS
+from mmdet.structures import DetDataSample
+from mmdet.structures.bbox import bbox2roi, get_box_tensor
+from mmengine.structures import InstanceData
+from torch import Tensor, nn
+
+from ..frame_objects import FrameObjects
+from .base import DetectorAdapter
+
+
+class TwoStageAdapter(DetectorAdapter):
+    """Args:
+        detector: an mmdet ``TwoStageDetector`` with an RPN and a ``StandardRoIHead`` or
+            ``CascadeRoIHead`` whose (last) bbox head is a ``ConvFCBBoxHead`` with shared fcs
+            and no class/regression-specific convs or fcs (Shared2FC, Shared4Conv1FC), a
+            softmax classifier and 4-d box deltas.
+        num_objects (int): K, how many proposals (the RPN's best, after its NMS) become
+            objects, in training and at test. When the RPN keeps at most K proposals
+            (``test_cfg.rpn.max_per_img <= K``) the prediction without stages equals the
+            base detector's own ``predict``; otherwise it equals the base detector run on
+            those K proposals.
+
+    ``FrameObjects.state`` holds, per frame batch:
+        rois (B, N, 4): the boxes the last cascade stage's deltas apply to (the proposals
+            for Faster R-CNN); base_deltas (B, N, 4 or 4 * num_classes): those deltas;
+        logit_sum (B, N, K) or None: the sum of the earlier cascade stages' logits;
+        valid (B, N): False for padding (images of a batch with fewer than N proposals
+            repeat their last one); img_shapes: (h, w) per image, to clip boxes;
+        refined: (B_i, B_{i-1}) per ``refine`` call, from which ``stage_loss`` reads the
+            boxes a stage's deltas were regressed from.
+    """
+
+    def __init__(self, detector: nn.Module, num_objects: int = 300):
+        super().__init__(detector)
+        if not getattr(detector, 'with_rpn', False):
+            raise ValueError(f'{type(detector).__name__} has no rpn_head: TwoStageAdapter takes '
+                             f'its objects from the RPN (precomputed proposals unsupported)')
+        if num_objects < 1:
+            raise ValueError(f'num_objects must be >= 1, got {num_objects}')
+        self.num_objects = num_objects
+        roi_head = detector.roi_head
+        if isinstance(roi_head, CascadeRoIHead):
+            self._stages = list(zip(roi_head.bbox_roi_extractor, roi_head.bbox_head))
+            prefix = [f'roi_head.bbox_head.{s}.' for s in range(len(self._stages))]
+            rcnn_train_cfg = roi_head.train_cfg[-1] if roi_head.train_cfg else None
+        else:
+            self._stages = [(roi_head.bbox_roi_extractor, roi_head.bbox_head)]
+            prefix = ['roi_head.bbox_head.']
+            rcnn_train_cfg = roi_head.train_cfg
+        head = self.head
+        check_bbox_head(head)
+        self.embed_dims = head.shared_out_channels
+        self.cls_out_channels = head.fc_cls.out_features  # num_classes + 1
+        # The paper finetunes the classification heads: every cascade stage's fc_cls.
+        self.classifier_modules = tuple(p + 'fc_cls' for p in prefix)
+
+        # Stage targets (Cascade-style): the R-CNN assigner/sampler, with no GT boxes added
+        # as proposals so that sampled indices stay indices of the N objects.
+        self._rcnn_train_cfg = None
+        if rcnn_train_cfg is not None:
+            cfg = copy.deepcopy(rcnn_train_cfg)
+            cfg.sampler.add_gt_as_proposals = False
+            self._assigner = TASK_UTILS.build(cfg.assigner)
+            self._sampler = TASK_UTILS.build(cfg.sampler, default_args=dict(context=roi_head))
+            if isinstance(self._sampler, (OHEMSampler, ScoreHLRSampler)):
+                raise ValueError(f'{type(self._sampler).__name__} ranks RoIs by the base '
+                                 f'head\'s loss; SSGA stage targets need a sampler without '
+                                 f'features (e.g. RandomSampler)')
+            self._rcnn_train_cfg = cfg
+
+    @property
+    def head(self) -> ConvFCBBoxHead:
+        """The (last cascade stage's) bbox head: embedding, classifier, coder, loss, NMS."""
+        return self._stages[-1][1]
+
+    @property
+    def base_classifier(self) -> nn.Linear:
+        return self.head.fc_cls
+
+    # ---------------------------------------------------------------- base objects
+    def frame_objects(self, feats: Tuple[Tensor, ...], data_samples: List[DetDataSample],
+                      with_loss: bool = False) -> Tuple[FrameObjects, Optional[Dict]]:
+        """RPN proposals -> top ``num_objects`` -> the R-CNN head(s) on them.
+
+        With ``with_loss`` the detector's own RPN and RoI losses, exactly as
+        ``TwoStageDetector.loss`` computes them; the objects are then the top proposals of
+        that same RPN pass (its ``train_cfg.rpn_proposal``), otherwise of
+        ``rpn_head.predict`` (its ``test_cfg.rpn``).
+        """
+        det = self.detector
+        losses = None
+        if with_loss:
+            losses = {}
+            proposal_cfg = det.train_cfg.get('rpn_proposal', det.test_cfg.rpn)
+            rpn_data_samples = copy.deepcopy(data_samples)
+            for sample in rpn_data_samples:  # the RPN is class-agnostic
+                sample.gt_instances.labels = torch.zeros_like(sample.gt_instances.labels)
+            rpn_losses, rpn_results = det.rpn_head.loss_and_predict(
+                feats, rpn_data_samples, proposal_cfg=proposal_cfg)
+            for key in list(rpn_losses):
+                if 'loss' in key and 'rpn' not in key:
+                    rpn_losses[f'rpn_{key}'] = rpn_losses.pop(key)
+            losses.update(rpn_losses)
+            proposals = [r.bboxes for r in rpn_results]  # roi_head.loss pops them
+            losses.update(det.roi_head.loss(feats, rpn_results, data_samples))
+        else:
+            proposals = [r.bboxes for r in
+                         det.rpn_head.predict(feats, data_samples, rescale=False)]
+        metas = [s.metainfo for s in data_samples]
+        return self.objects(feats, proposals, metas), losses
+
+    def objects(self, feats: Tuple[Tensor, ...], proposals: List[Tensor],
+                metas: List[dict]) -> FrameObjects:
+        """The R-CNN head(s) on the first ``num_objects`` of each image's score-sorted
+        proposals (M_b, 4); a batch is padded to the largest count by repeating an image's
+        last proposal (or a zero box), marked invalid in ``state['valid']``."""
+        counts = [min(len(p), self.num_objects) for p in proposals]
+        n = max(max(counts), 1)
+        padded, valid = [], []
+        for p, c in zip(proposals, counts):
+            p = get_box_tensor(p)[:c]
+            filler = p[-1:] if c else p.new_zeros(1, 4)
+            padded.append(torch.cat([p, filler.expand(n - c, 4)]))
+            valid.append(torch.arange(n, device=p.device) < c)
+        b = len(proposals)
+        rois = bbox2roi(padded)  # (B*N, 5)
+        logit_sum = None
+        for stage, (_, head) in enumerate(self._stages[:-1]):  # Cascade's _refine_roi
+            cls_score, bbox_pred = head(self._roi_feats(stage, feats, rois))
+            logit_sum = cls_score if logit_sum is None else logit_sum + cls_score
+            boxes = self._regress(head, rois, cls_score, bbox_pred, n, metas)
+            rois = torch.cat([rois[:, :1], boxes.flatten(0, 1)], 1)
+
+        head = self.head
+        embeds = shared_fc_features(head, self._roi_feats(len(self._stages) - 1, feats, rois))
+        cls_score, bbox_pred = head.fc_cls(embeds), head.fc_reg(embeds)
+        ensemble = cls_score if logit_sum is None else (logit_sum + cls_score) / len(self._stages)
+        boxes = self._regress(head, rois, ensemble, bbox_pred, n, metas)
+        state = dict(
+            rois=rois[:, 1:].view(b, n, 4), base_deltas=bbox_pred.view(b, n, -1),
+            logit_sum=None if logit_sum is None else logit_sum.view(b, n, -1),
+            valid=torch.stack(valid), img_shapes=[m['img_shape'] for m in metas], refined=[])
+        logits = cls_score.view(b, n, -1)
+        return FrameObjects(feats=tuple(feats), embeds=embeds.view(b, n, -1), boxes=boxes,
+                            boxes_xyxy=boxes, logits=logits, scores=self.scores(logits),
+                            state=state)
+
+    @staticmethod
+    def _regress(head: ConvFCBBoxHead, rois: Tensor, cls_score: Tensor, bbox_pred: Tensor,
+                 n: int, metas: List[dict]) -> Tensor:
+        """(B*N, 5) rois regressed by the deltas of their best foreground class, clipped:
+        (B, N, 4), without gradient (Cascade R-CNN refines its rois under no_grad)."""
+        labels = cls_score[:, :-1].argmax(1)
+        return torch.stack([
+            get_box_tensor(head.regress_by_class(r[:, 1:], lab, d, meta)) for r, lab, d, meta in
+            zip(rois.split(n), labels.split(n), bbox_pred.split(n), metas)]).detach()
+
+    def _roi_feats(self, stage: int, feats: Tuple[Tensor, ...], rois: Tensor) -> Tensor:
+        extractor = self._stages[stage][0]
+        x = extractor(feats[:extractor.num_inputs], rois)
+        roi_head = self.detector.roi_head
+        if roi_head.with_shared_head:  # StandardRoIHead's C4 res5 (Cascade has none)
+            x = roi_head.shared_head(x)
+        return x
+
+    # ---------------------------------------------------------------- boxes and scores
+    def to_xyxy(self, boxes: Tensor, frame: FrameObjects) -> Tensor:
+        return boxes
+
+    def refine(self, boxes: Tensor, deltas: Tensor, alpha: float, frame: FrameObjects) -> Tensor:
+        """B_i = decode(B_{i-1}, delta_i) with the bbox head's coder, clipped to the image.
+        The boxes live in delta space, where B_i = N_box(dE_i) + alpha * B_{i-1} has no
+        meaning for alpha != 1: it is refused."""
+        if alpha != 1.0:
+            raise ValueError(f'alpha={alpha}: two-stage boxes are refined by decoding deltas '
+                             f'(DeltaXYWHBBoxCoder), where only alpha=1.0 has a meaning')
+        coder = self.head.bbox_coder
+        new = torch.stack([get_box_tensor(coder.decode(b, d, max_shape=shape))
+                           for b, d, shape in zip(boxes, deltas, frame.state['img_shapes'])])
+        frame.state['refined'].append((new, boxes))
+        return new
+
+    def scores(self, logits: Tensor) -> Tensor:
+        """Best foreground softmax probability of these logits alone (for Cascade without the
+        ensemble of ``predict``: these scores only weigh objects in the stop criterion)."""
+        return logits.softmax(-1)[..., :-1].max(-1).values
+
+    def _input_boxes(self, boxes: Tensor, frame: FrameObjects) -> Tensor:
+        """B_{i-1}, the boxes ``refine`` turned into ``boxes`` (= B_i)."""
+        for new, prev in frame.state['refined']:
+            if new is boxes:
+                return prev
+        raise ValueError('stage_loss takes the boxes returned by this adapter\'s refine on the '
+                         'same frame (the boxes the deltas were applied to are kept there)')
+
+    # ---------------------------------------------------------------- loss and results
+    def stage_loss(self, logits: Tensor, boxes: Tensor, deltas: Tensor, frame: FrameObjects,
+                   data_samples: List[DetDataSample]) -> Dict[str, Tensor]:
+        """The bbox head's loss (loss_cls, acc, loss_bbox) on the objects the R-CNN sampler
+        draws after assigning GT to the stage's input boxes B_{i-1}; regression targets are
+        encoded against B_{i-1}, the boxes the stage's deltas apply to. Class-specific heads
+        get the class-agnostic deltas repeated for every class (the loss reads the GT
+        class's copy)."""
+        if self._rcnn_train_cfg is None:
+            raise ValueError('the detector has no train_cfg.rcnn: stage losses need its '
+                             'assigner and sampler')
+        head = self.head
+        prev = self._input_boxes(boxes, frame)
+        gts, gts_ignore, _ = unpack_gt_instances(data_samples)
+        n = prev.shape[1]
+        sampling_results, picked = [], []
+        for b in range(len(data_samples)):
+            idx = frame.state['valid'][b].nonzero()[:, 0]
+            priors = InstanceData(priors=prev[b, idx])
+            assigned = self._assigner.assign(priors, gts[b], gts_ignore[b])
+            result = self._sampler.sample(assigned, priors, gts[b])
+            sampling_results.append(result)
+            picked.append(b * n + idx[torch.cat([result.pos_inds, result.neg_inds])])
+        picked = torch.cat(picked)
+        targets = head.get_targets(sampling_results, self._rcnn_train_cfg)
+        bbox_pred = deltas.flatten(0, 1)[picked]
+        if not head.reg_class_agnostic:
+            bbox_pred = bbox_pred.repeat(1, head.num_classes)
+        rois = bbox2roi([r.priors for r in sampling_results])
+        return head.loss(logits.flatten(0, 1)[picked], bbox_pred, rois, *targets)
+
+    def predict(self, logits: Tensor, boxes: Tensor, deltas: Optional[Tensor],
+                frame: FrameObjects, data_samples: List[DetDataSample],
+                rescale: bool = True) -> List[InstanceData]:
+        """The bbox head's ``_predict_by_feat_single`` (softmax, rescale, multi-class NMS,
+        score_thr, max_per_img of the detector's test_cfg.rcnn) on the valid objects.
+
+        Scores: the logits, averaged with the earlier cascade stages' (Cascade R-CNN's own
+        ensemble). Boxes: with ``deltas`` None (no stage ran) the base head's own class-wise
+        deltas on its input rois, so the result is the base detector's; after a stage the
+        stage's class-agnostic box B_i, shared by all classes as for Cascade's
+        class-agnostic heads (a class-specific head's non-best classes then take the
+        best class's box).
+        """
+        head = self.head
+        logit_sum = frame.state['logit_sum']
+        if logit_sum is not None:
+            logits = (logit_sum + logits) / len(self._stages)
+        results = []
+        for b, sample in enumerate(data_samples):
+            keep = frame.state['valid'][b]
+            if deltas is None:
+                rois, bbox_pred = frame.state['rois'][b, keep], frame.state['base_deltas'][b, keep]
+            else:
+                rois, bbox_pred = boxes[b, keep], None  # already decoded and clipped
+            rois = torch.cat([rois.new_full((len(rois), 1), b), rois], 1)
+            results.append(head._predict_by_feat_single(
+                rois, logits[b, keep], bbox_pred, sample.metainfo, rescale=rescale,
+                rcnn_test_cfg=self.detector.roi_head.test_cfg))
+        return results
+
+
+def check_bbox_head(head: nn.Module) -> None:
+    """Refuse bbox heads whose classifier does not read one flat shared feature, or whose
+    scores or deltas the adapter would misread."""
+    name = type(head).__name__
+    if not isinstance(head, ConvFCBBoxHead):
+        raise TypeError(f'{name}: TwoStageAdapter needs a ConvFCBBoxHead (e.g. '
+                        f'Shared2FCBBoxHead) whose shared-FC feature is the object embedding')
+    branches = (head.num_cls_convs, head.num_cls_fcs, head.num_reg_convs, head.num_reg_fcs)
+    if head.num_shared_fcs == 0 or any(branches):
+        raise ValueError(f'{name}: the object embedding is the shared-FC feature that fc_cls '
+                         f'and fc_reg both read; this head has num_shared_fcs='
+                         f'{head.num_shared_fcs} and cls/reg-specific convs/fcs {branches}')
+    if not (head.with_cls and head.with_reg):
+        raise ValueError(f'{name}: needs both a classifier and a box regressor')
+    if head.custom_cls_channels or getattr(head.loss_cls, 'use_sigmoid', False):
+        raise ValueError(f'{name}: only softmax classifiers with a background column are '
+                         f'supported (loss_cls {type(head.loss_cls).__name__} has custom '
+                         f'channels or sigmoid scores)')
+    if head.bbox_coder.encode_size != 4 or head.predict_box_type != 'hbox':
+        raise ValueError(f'{name}: needs 4-d horizontal-box deltas (bbox_coder '
+                         f'{type(head.bbox_coder).__name__})')
+
+
+def shared_fc_features(head: ConvFCBBoxHead, x: Tensor) -> Tensor:
+    """(M, C, S, S) RoI features -> (M, D), the shared part of ``ConvFCBBoxHead.forward``
+    (shared convs, optional avg pool, flatten, shared fcs with ReLU), by its own modules."""
+    for conv in head.shared_convs:
+        x = conv(x)
+    if head.with_avg_pool:
+        x = head.avg_pool(x)
+    x = x.flatten(1)
+    for fc in head.shared_fcs:
+        x = head.relu(fc(x))
+    return x

@@ -1,0 +1,46 @@
+"""What the head exchanges with the base detector and the memory, per frame."""
+from dataclasses import dataclass, field
+from typing import Tuple
+
+from torch import Tensor
+
+
+@dataclass
+class FrameObjects:
+    """A batch of B frames as the base detector sees them: the paper's F, dE_0, B_0, C_0.
+
+    feats: the feature levels the head samples RoIs from, each (B, C, h, w).
+    embeds: (B, N, D) object embeddings dE_0 (last decoder layer / shared-FC RoI feature).
+    boxes: (B, N, 4) boxes B_0 in the adapter's own parametrisation (normalised cxcywh for
+        DETR-family, absolute xyxy for R-CNN).
+    boxes_xyxy: (B, N, 4) the same boxes in absolute input-image pixels, x1y1x2y2.
+    logits: (B, N, K) class logits C_0 in the base head's convention.
+    scores: (B, N) confidence of each object (its best foreground class probability).
+    state: the adapter's own per-frame tensors (e.g. R-CNN's proposals), opaque to the rest.
+    """
+    feats: Tuple[Tensor, ...]
+    embeds: Tensor
+    boxes: Tensor
+    boxes_xyxy: Tensor
+    logits: Tensor
+    scores: Tensor
+    state: dict = field(default_factory=dict)
+
+
+@dataclass
+class NeighbourFrame:
+    """A past frame as a stage needs it: its features and its own base detections.
+
+    feats: levels as in FrameObjects.feats, each (B, C, h, w).
+    boxes_xyxy: (B, M, 4) its base boxes in input pixels (for ``roi_source='matched'``).
+    frame_id: its frame index in the video (-1 when unknown, e.g. a padded DET image).
+    """
+    feats: Tuple[Tensor, ...]
+    boxes_xyxy: Tensor
+    frame_id: int = -1
+
+    @classmethod
+    def of(cls, frame: FrameObjects, frame_id: int, num_levels: int) -> 'NeighbourFrame':
+        """Keep only what later stages read: the first ``num_levels`` levels and the boxes."""
+        return cls(tuple(f.detach() for f in frame.feats[:num_levels]),
+                   frame.boxes_xyxy.detach(), frame_id)

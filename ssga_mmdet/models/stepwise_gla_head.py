@@ -1,0 +1,156 @@
+"""The multi-stage stepwise network (paper Sec. 3.2-3.4): stage i refines the current frame's
+objects with the i-th past frame, and at test time stops once two consecutive stages agree."""
+from typing import List, Optional, Sequence
+
+import torch
+import torch.nn.functional as F
+from mmdet.registry import MODELS
+from mmdet.structures.bbox import bbox_overlaps
+from mmengine.model import BaseModule
+from torch import Tensor, nn
+
+from .frame_objects import FrameObjects, NeighbourFrame
+from .global_local_stage import GlobalLocalStage
+
+ROI_SOURCES = ('glimpse', 'matched')
+
+
+@MODELS.register_module()
+class StepwiseGLAHead(BaseModule):
+    """Args:
+        num_stages (int): l, the number of stages = past frames used in training.
+        embed_dims (int): D of the object embeddings; filled in from the base detector by
+            ``SSGAVideoDetector`` when omitted.
+        cls_out_channels (int): filled in from the base detector's head.
+        num_heads (int): heads of the cross-attention.
+        roi_extractor (dict): mmdet RoI extractor over the neighbour's feature levels (R);
+            its ``featmap_strides`` name the levels used, its ``out_channels`` their width C.
+        glimpse_scales (Sequence[float]): beta_i, how much stage i enlarges the current box
+            (centre kept) to look for the object in the i-th neighbour, which it may have
+            moved away from; one per stage.
+        alpha (float): weight of B_{i-1} in B_i = N_box(dE_i) + alpha * B_{i-1}.
+        roi_source (str): 'glimpse' samples the enlarged current box; 'matched' samples the
+            neighbour's own base box overlapping the current box best, falling back to the
+            glimpse where that IoU is below ``match_iou_thr``.
+        match_iou_thr (float): see ``roi_source``.
+        ffn_ratio (int), dropout (float): of each stage (see ``GlobalLocalStage``).
+        test_cfg (dict): ``delta`` (stop once the score-weighted mean cosine similarity of
+            dE_i and dE_{i-1} exceeds it: 1.0 runs every stage, -1.0 only the first one)
+            and ``max_stages`` (None: all trained stages). Both can change after training.
+    """
+
+    def __init__(self,
+                 num_stages: int = 4,
+                 embed_dims: Optional[int] = None,
+                 cls_out_channels: Optional[int] = None,
+                 num_heads: int = 8,
+                 roi_extractor: dict = dict(
+                     type='SingleRoIExtractor',
+                     roi_layer=dict(type='RoIAlign', output_size=7, sampling_ratio=2),
+                     out_channels=256,
+                     featmap_strides=[8, 16, 32, 64]),
+                 glimpse_scales: Sequence[float] = (3.0, 2.0, 1.5, 1.0),
+                 alpha: float = 1.0,
+                 roi_source: str = 'glimpse',
+                 match_iou_thr: float = 0.5,
+                 ffn_ratio: int = 4,
+                 dropout: float = 0.0,
+                 test_cfg: dict = dict(delta=0.9, max_stages=None),
+                 init_cfg=None):
+        super().__init__(init_cfg=init_cfg)
+        if embed_dims is None or cls_out_channels is None:
+            raise ValueError('embed_dims and cls_out_channels must be set (SSGAVideoDetector '
+                             'fills them in from the base detector)')
+        if roi_source not in ROI_SOURCES:
+            raise ValueError(f'roi_source must be one of {ROI_SOURCES}, got {roi_source!r}')
+        if len(glimpse_scales) != num_stages:
+            raise ValueError(f'glimpse_scales needs one scale per stage: {num_stages} stages, '
+                             f'{len(glimpse_scales)} scales {tuple(glimpse_scales)}')
+        unknown = set(test_cfg) - {'delta', 'max_stages'}
+        if unknown:
+            raise ValueError(f'unknown test_cfg keys {sorted(unknown)}; known: delta, max_stages')
+        self.num_stages = num_stages
+        self.roi_extractor = MODELS.build(roi_extractor)
+        self.num_levels = len(self.roi_extractor.featmap_strides)
+        roi_size = self.roi_extractor.roi_layers[0].output_size
+        if roi_size[0] != roi_size[1]:
+            raise ValueError(f'square RoIs expected, got output_size {roi_size}')
+        self.stages = nn.ModuleList(
+            GlobalLocalStage(embed_dims, self.roi_extractor.out_channels, roi_size[0], num_heads,
+                             cls_out_channels, ffn_ratio, dropout) for _ in range(num_stages))
+        self.glimpse_scales = tuple(float(s) for s in glimpse_scales)
+        self.alpha = alpha
+        self.roi_source = roi_source
+        self.match_iou_thr = match_iou_thr
+        self.delta = test_cfg.get('delta', 0.9)
+        self.max_stages = test_cfg.get('max_stages', None)
+
+    @property
+    def test_stages(self) -> int:
+        """How many stages inference may use."""
+        if self.max_stages is None:
+            return self.num_stages
+        if not 0 <= self.max_stages <= self.num_stages:
+            raise ValueError(f'max_stages={self.max_stages} outside 0..{self.num_stages} '
+                             f'(the model was trained with {self.num_stages} stages)')
+        return self.max_stages
+
+    def forward(self, frame: FrameObjects, neighbours: List[NeighbourFrame], adapter,
+                delta: Optional[float] = None) -> List[dict]:
+        """Refine ``frame``'s objects stage by stage, neighbour i feeding stage i + 1.
+
+        ``adapter`` converts boxes (``to_xyxy``, ``refine``), scores objects and lends the
+        base classifier. With
+        ``delta`` None every neighbour's stage runs (training); otherwise it stops early as
+        described in the class docstring. Returns one dict per stage run, with ``logits``
+        (B, N, K), ``boxes`` (B, N, 4) in the adapter's parametrisation, ``deltas`` (B, N, 4)
+        and ``embeds`` (B, N, D).
+        """
+        if len(neighbours) > self.num_stages:
+            raise ValueError(f'{len(neighbours)} neighbours for {self.num_stages} stages')
+        embeds, boxes = frame.embeds, frame.boxes
+        outputs = []
+        for i, neighbour in enumerate(neighbours):
+            if len(neighbour.feats) < self.num_levels:
+                raise ValueError(f'neighbour has {len(neighbour.feats)} feature levels, the '
+                                 f'roi_extractor samples {self.num_levels}')
+            rois = self.neighbour_rois(i, adapter.to_xyxy(boxes, frame), neighbour)
+            roi_feats = self.roi_extractor(neighbour.feats[:self.num_levels], rois)
+            new_embeds, logits, deltas = self.stages[i](embeds, roi_feats,
+                                                        adapter.base_classifier)
+            boxes = adapter.refine(boxes.detach(), deltas, self.alpha, frame)
+            outputs.append(dict(logits=logits, boxes=boxes, deltas=deltas, embeds=new_embeds))
+            if delta is not None and self.agreement(new_embeds, embeds,
+                                                    adapter.scores(logits)) > delta:
+                break
+            embeds = new_embeds
+        return outputs
+
+    def neighbour_rois(self, stage: int, boxes_xyxy: Tensor, neighbour: NeighbourFrame) -> Tensor:
+        """Boxes where stage ``stage`` looks in the neighbour: (B*N, 5) rois, batch index first."""
+        glimpse = scale_boxes(boxes_xyxy, self.glimpse_scales[stage])
+        if self.roi_source == 'matched':
+            iou = torch.stack([bbox_overlaps(cur, nb) for cur, nb in
+                               zip(boxes_xyxy, neighbour.boxes_xyxy)])  # (B, N, M)
+            best_iou, best = iou.max(-1)
+            matched = torch.gather(neighbour.boxes_xyxy, 1, best[..., None].expand(-1, -1, 4))
+            glimpse = torch.where((best_iou >= self.match_iou_thr)[..., None], matched, glimpse)
+        b, n, _ = glimpse.shape
+        batch_idx = torch.arange(b, device=glimpse.device, dtype=glimpse.dtype)
+        return torch.cat([batch_idx.repeat_interleave(n)[:, None], glimpse.reshape(-1, 4)], 1)
+
+    @staticmethod
+    def agreement(new: Tensor, old: Tensor, scores: Tensor) -> float:
+        """Cosine similarity of dE_i and dE_{i-1} (B, N, D), averaged over the objects of the
+        batch with each object weighted by its score, so that the many background queries of
+        a DETR do not decide when the real objects have settled."""
+        cos = F.cosine_similarity(new, old, dim=-1).clamp(-1, 1)  # (B, N); exact bounds
+        weights = scores.detach().clamp(min=0) + 1e-6  # all-zero scores: the plain mean
+        return float((cos * weights).sum() / weights.sum())
+
+
+def scale_boxes(boxes: Tensor, factor: float) -> Tensor:
+    """Scale x1y1x2y2 boxes (..., 4) about their centres."""
+    centre = (boxes[..., :2] + boxes[..., 2:]) / 2
+    half = (boxes[..., 2:] - boxes[..., :2]) * (factor / 2)
+    return torch.cat([centre - half, centre + half], -1)

@@ -1,0 +1,231 @@
+"""SSGAVideoDetector around mmdet's own DETR-family configs: training step, online inference,
+memory, reconfiguration — on CPU with tiny inputs."""
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from mmdet.registry import MODELS
+from mmdet.structures import DetDataSample, TrackDataSample
+from mmengine.structures import InstanceData
+
+import ssga_mmdet  # noqa: F401
+
+sys.path.insert(0, str(Path(__file__).parent))
+from tiny_models import tiny_detector_cfg  # noqa: E402
+
+H = W = 64
+STRIDES = {'detr': [32], 'conditional_detr': [32], 'dab_detr': [32]}  # single-scale; others 8..64
+DETR_FAMILY = ['detr', 'deformable_detr', 'deformable_detr_refine', 'deformable_detr_two_stage',
+               'conditional_detr', 'dab_detr', 'dino']
+
+
+def build(name='deformable_detr', num_stages=2, **head):
+    torch.manual_seed(0)
+    head = {**dict(num_stages=num_stages, glimpse_scales=(2.0, 1.5, 1.2, 1.0)[-num_stages:],
+                   roi_extractor=dict(
+                       type='SingleRoIExtractor', out_channels=256,
+                       roi_layer=dict(type='RoIAlign', output_size=7, sampling_ratio=2),
+                       featmap_strides=STRIDES.get(name, [8, 16, 32, 64]))), **head}
+    model = MODELS.build(dict(type='SSGAVideoDetector', detector=tiny_detector_cfg(name),
+                              ssga_head=head))
+    model.init_weights()  # as the Runner does: some mmdet parameters start uninitialised
+    return model
+
+
+def frame_sample(frame_id, video_id=1, img_id=None, with_gt=True):
+    meta = dict(img_id=frame_id if img_id is None else img_id, frame_id=frame_id,
+                video_id=video_id, img_shape=(H, W), ori_shape=(H, W), scale_factor=(1., 1.),
+                batch_input_shape=(H, W), pad_shape=(H, W))
+    sample = DetDataSample(metainfo=meta)
+    if with_gt:
+        sample.gt_instances = InstanceData(
+            bboxes=torch.tensor([[10., 12., 30., 40.], [35., 5., 60., 30.]]),
+            labels=torch.tensor([1, 2]))
+    return sample
+
+
+def train_sample(key_frame, ref_frames):
+    track = TrackDataSample()
+    track.video_data_samples = [frame_sample(key_frame)] + [
+        frame_sample(f, img_id=key_frame if f == key_frame else f) for f in ref_frames]
+    track.set_metainfo(dict(key_frames_inds=[0],
+                            ref_frames_inds=list(range(1, len(ref_frames) + 1))))
+    return track
+
+
+def clip(num_frames, video_id=1, start=0):
+    track = TrackDataSample()
+    track.video_data_samples = [frame_sample(start + t, video_id, img_id=video_id * 100 + t,
+                                             with_gt=False) for t in range(num_frames)]
+    return track
+
+
+def perturb_stages(model, scale=0.02):
+    """Give the zero-initialised stage layers weights, as training would."""
+    gen = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        for p in model.ssga_head.parameters():
+            p.add_(torch.randn(p.shape, generator=gen) * scale)
+
+
+def predict_clip(model, images, track):
+    model.eval()
+    with torch.no_grad():
+        out = model.predict(images[None], [track])[0]
+    return [(s.pred_instances.bboxes.clone(), s.pred_instances.scores.clone()) for s in out]
+
+
+@pytest.mark.parametrize('name', DETR_FAMILY)
+def test_train_step_and_online_predict_for_each_detr_family_config(name):
+    model = build(name)
+    model.train()
+    inputs = torch.randn(2, 3, 3, H, W)
+    losses = model(inputs, [train_sample(5, [3, 4]), train_sample(0, [0, 0])], mode='loss')
+    for stage in (1, 2):
+        assert {f's{stage}.loss_cls', f's{stage}.loss_bbox', f's{stage}.loss_iou'} <= set(losses)
+    total = sum(v for k, v in losses.items() if 'loss' in k)
+    assert torch.isfinite(total)
+    total.backward()
+    with_grad = {n for n, p in model.named_parameters() if p.grad is not None}
+    assert any(n.startswith('ssga_head.stages.1.') for n in with_grad)
+    classifier = model.adapter.classifier_modules[0]
+    assert all(n.startswith('ssga_head.') or n.startswith(f'detector.{classifier}')
+               for n in with_grad), sorted(with_grad)[:5]
+    assert not any(n.startswith('detector.backbone') for n in with_grad)
+
+    track = predict_clip(model, torch.randn(3, 3, H, W), clip(3))
+    assert len(track) == 3 and all(b.shape == (10, 4) for b, _ in track)
+
+
+def test_untrained_stages_reproduce_the_base_detector():
+    model = build(num_stages=2)
+    model.ssga_head.delta = 1.0  # run every stage
+    model.eval()
+    images = torch.randn(3, 3, H, W)
+    ssga = predict_clip(model, images, clip(3))
+    assert model.stages_used == [2, 2, 2]
+    for t in range(3):
+        base = model.detector.predict(images[t:t + 1], [frame_sample(t, with_gt=False)])
+        assert torch.allclose(base[0].pred_instances.bboxes, ssga[t][0], atol=1e-4)
+        assert torch.allclose(base[0].pred_instances.scores, ssga[t][1], atol=1e-5)
+
+
+def test_frame_by_frame_equals_causal_clip_call():
+    model = build(num_stages=2)
+    perturb_stages(model)
+    model.ssga_head.delta = 1.0
+    images = torch.randn(4, 3, H, W)
+    whole = predict_clip(model, images, clip(4))
+    one_by_one = []
+    for t in range(4):
+        one_by_one += predict_clip(model, images[t:t + 1], clip(1, start=t))
+    for (b1, s1), (b2, s2) in zip(whole, one_by_one):
+        assert torch.equal(b1, b2) and torch.equal(s1, s2)
+
+
+def test_memory_resets_between_videos_and_reads_only_past_frames():
+    model = build(num_stages=2)
+    perturb_stages(model)
+    model.ssga_head.delta = 1.0
+    images = torch.randn(4, 3, H, W)
+    other = torch.randn(3, 3, H, W)
+
+    fresh = predict_clip(model, images, clip(4, video_id=1))
+    predict_clip(model, other, clip(3, video_id=2))  # another video first ...
+    after_other = predict_clip(model, images, clip(4, video_id=1))
+    for (b1, s1), (b2, s2) in zip(fresh, after_other):  # ... changes nothing
+        assert torch.equal(b1, b2) and torch.equal(s1, s2)
+
+    changed_future = images.clone()
+    changed_future[3] = other[0]
+    changed_past = images.clone()
+    changed_past[1] = other[1]
+    future = predict_clip(model, changed_future, clip(4))
+    past = predict_clip(model, changed_past, clip(4))
+    for t in range(3):  # frames before the changed frame 3 see nothing of it
+        assert torch.equal(future[t][0], fresh[t][0])
+    assert not torch.allclose(past[2][0], fresh[2][0])  # frame 2 reads frame 1
+    assert torch.equal(past[0][0], fresh[0][0])
+
+
+def test_delta_controls_how_many_stages_run():
+    model = build(num_stages=3)
+    perturb_stages(model)
+    images = torch.randn(4, 3, H, W)
+    model.ssga_head.delta = 1.0
+    predict_clip(model, images, clip(4))
+    assert model.stages_used == [3, 3, 3, 3]
+    model.stages_used.clear()
+    model.ssga_head.delta = -1.0
+    predict_clip(model, images, clip(4))
+    assert model.stages_used == [1, 1, 1, 1]
+
+
+def test_a_model_trained_with_four_stages_predicts_with_one_to_four():
+    model = build(num_stages=4)
+    perturb_stages(model)
+    model.ssga_head.delta = 1.0
+    images = torch.randn(5, 3, H, W)
+    results = {}
+    for max_stages in (1, 2, 3, 4):
+        model.ssga_head.max_stages = max_stages
+        model.stages_used.clear()
+        results[max_stages] = predict_clip(model, images, clip(5))
+        assert model.stages_used == [max_stages] * 5
+    assert not torch.allclose(results[1][4][1], results[4][4][1])
+    model.ssga_head.max_stages = 5
+    with pytest.raises(ValueError, match='trained with 4 stages'):
+        predict_clip(model, images, clip(5))
+
+
+def test_each_frame_runs_backbone_neck_and_decoder_exactly_once():
+    model = build(num_stages=3)
+    perturb_stages(model)
+    model.ssga_head.delta = 1.0
+    calls = {'backbone': 0, 'neck': 0, 'decoder': 0}
+    for part in calls:
+        getattr(model.detector, part).register_forward_hook(
+            lambda *_, part=part: calls.__setitem__(part, calls[part] + 1))
+    predict_clip(model, torch.randn(6, 3, H, W), clip(6))
+    assert calls == {'backbone': 6, 'neck': 6, 'decoder': 6}
+    assert model.stages_used == [3] * 6
+
+
+def test_training_computes_padding_copies_of_the_key_frame_once():
+    model = build(num_stages=2)
+    calls = []
+    model.detector.backbone.register_forward_hook(lambda m, inp, out: calls.append(len(inp[0])))
+    model.train()
+    model(torch.rand(2, 3, 3, H, W), [train_sample(5, [3, 4]), train_sample(0, [0, 0])],
+          mode='loss')
+    assert calls == [2, 2]  # the two key frames, then frames 3 and 4 of the first sample
+
+
+def test_online_inference_rejects_frames_out_of_order_and_batches():
+    model = build(num_stages=2)
+    images = torch.randn(2, 3, H, W)
+    predict_clip(model, images[:1], clip(1, start=3))
+    with pytest.raises(ValueError, match='increasing frame order'):
+        predict_clip(model, images[:1], clip(1, start=2))
+    with pytest.raises(ValueError, match='one video per batch'):
+        model.predict(torch.rand(2, 1, 3, H, W), [clip(1), clip(1)])
+
+
+def test_unknown_head_options_fail_clearly():
+    with pytest.raises(TypeError, match='glimpse_scale'):
+        build(glimpse_scale=2.0)
+    with pytest.raises(ValueError, match='one scale per stage'):
+        build(num_stages=3, glimpse_scales=(2.0, 1.0))
+    with pytest.raises(ValueError, match='roi_source'):
+        build(roi_source='nearest')
+
+
+def test_matched_roi_source_trains_and_predicts():
+    model = build(num_stages=2, roi_source='matched', match_iou_thr=0.3)
+    model.train()
+    losses = model(torch.randn(1, 3, 3, H, W), [train_sample(5, [3, 4])], mode='loss')
+    assert torch.isfinite(sum(v for k, v in losses.items() if 'loss' in k))
+    perturb_stages(model)
+    model.ssga_head.delta = 1.0
+    assert len(predict_clip(model, torch.randn(3, 3, H, W), clip(3))) == 3
