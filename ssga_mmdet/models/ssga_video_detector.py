@@ -8,26 +8,29 @@ Inference: online, one frame at a time in video order; a frame's features go int
 """
 import copy
 import random
-from typing import Dict, List, Optional, Sequence, Tuple, Union
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import torch
-from mmdet.models.detectors import DetectionTransformer
+from mmdet.models.detectors import DetectionTransformer, TwoStageDetector
 from mmdet.registry import MODELS
 from mmdet.structures import DetDataSample, TrackDataSample
+from mmengine.config import ConfigDict
 from mmengine.model import BaseModel
 from torch import Tensor
 
 from ..stage_order import STAGE_ORDERS
-from .adapters import DETRFamilyAdapter, DetectorAdapter
+from .adapters import DETRFamilyAdapter, DetectorAdapter, TwoStageAdapter
 from .adapters.base import unfrozen_parameter_names
 from .frame_memory import FrameMemory
-from .frame_objects import FrameObjects, NeighbourFrame
+from .frame_objects import NeighbourFrame
 
 
-def build_adapter(detector) -> DetectorAdapter:
-    """The family adapter for ``detector``'s class."""
+def build_adapter(detector, **options) -> DetectorAdapter:
+    """The family adapter for ``detector``'s class, with its own ``options``."""
     if isinstance(detector, DetectionTransformer):
-        return DETRFamilyAdapter(detector)
+        return DETRFamilyAdapter(detector, **options)
+    if isinstance(detector, TwoStageDetector):
+        return TwoStageAdapter(detector, **options)
     raise TypeError(f'SSGAVideoDetector wraps DETR-family (DetectionTransformer) and two-stage '
                     f'(TwoStageDetector) detectors, not {type(detector).__name__}')
 
@@ -54,6 +57,8 @@ class SSGAVideoDetector(BaseModel):
             ``[]`` freezes everything.
         stage_order (str): the sampling function S at test time: 'descending' | 'ascending'
             | 'random'; use the same as the training pipeline's ``PastRefFrameSample``.
+        adapter (dict, optional): options of the family adapter, e.g. ``num_objects`` (how
+            many RPN proposals a two-stage detector's stages refine).
         data_preprocessor (dict, optional): defaults to ``track_preprocessor_cfg(detector)``.
     """
 
@@ -63,17 +68,18 @@ class SSGAVideoDetector(BaseModel):
                  frozen_detector: bool = True,
                  unfrozen_detector_modules: Optional[Sequence[str]] = None,
                  stage_order: str = 'descending',
+                 adapter: Optional[dict] = None,
                  data_preprocessor: Optional[dict] = None,
                  init_cfg=None):
         if stage_order not in STAGE_ORDERS:
             raise ValueError(f'stage_order must be one of {STAGE_ORDERS}, got {stage_order!r}')
-        detector = copy.deepcopy(detector)
+        detector = ConfigDict(copy.deepcopy(detector))  # mmdet reads train_cfg.rpn as attributes
         if data_preprocessor is None:
             data_preprocessor = track_preprocessor_cfg(detector)
         detector.pop('data_preprocessor', None)  # frames arrive preprocessed by the wrapper
         super().__init__(data_preprocessor=data_preprocessor, init_cfg=init_cfg)
         self.detector = MODELS.build(detector)
-        self.adapter = build_adapter(self.detector)
+        self.adapter = build_adapter(self.detector, **(adapter or {}))
         head = dict(ssga_head)
         head.setdefault('type', 'StepwiseGLAHead')
         head.setdefault('embed_dims', self.adapter.embed_dims)
@@ -119,8 +125,7 @@ class SSGAVideoDetector(BaseModel):
             inputs, data_samples, with_loss=self.trains_detector)
         losses = {f'base.{k}': v for k, v in (base_losses or {}).items()}
         for i, out in enumerate(self.ssga_head(frame, neighbours, self.adapter)):
-            stage_losses = self.adapter.stage_loss(out['logits'], out['boxes'], out['deltas'],
-                                                   frame, key_samples)
+            stage_losses = self.adapter.stage_loss(out, frame, key_samples)
             losses.update({f's{i + 1}.{k}': v for k, v in stage_losses.items()})
         return losses
 

@@ -103,8 +103,8 @@ class StepwiseGLAHead(BaseModule):
         base classifier. With
         ``delta`` None every neighbour's stage runs (training); otherwise it stops early as
         described in the class docstring. Returns one dict per stage run, with ``logits``
-        (B, N, K), ``boxes`` (B, N, 4) in the adapter's parametrisation, ``deltas`` (B, N, 4)
-        and ``embeds`` (B, N, D).
+        (B, N, K), ``boxes`` B_i and ``prev_boxes`` B_{i-1} (B, N, 4) in the adapter's
+        parametrisation, ``deltas`` (B, N, 4) and ``embeds`` (B, N, D).
         """
         if len(neighbours) > self.num_stages:
             raise ValueError(f'{len(neighbours)} neighbours for {self.num_stages} stages')
@@ -118,8 +118,10 @@ class StepwiseGLAHead(BaseModule):
             roi_feats = self.roi_extractor(neighbour.feats[:self.num_levels], rois)
             new_embeds, logits, deltas = self.stages[i](embeds, roi_feats,
                                                         adapter.base_classifier)
-            boxes = adapter.refine(boxes.detach(), deltas, self.alpha, frame)
-            outputs.append(dict(logits=logits, boxes=boxes, deltas=deltas, embeds=new_embeds))
+            prev_boxes = boxes.detach()  # as Deformable DETR's refinement: no grad across stages
+            boxes = adapter.refine(prev_boxes, deltas, self.alpha, frame)
+            outputs.append(dict(logits=logits, boxes=boxes, deltas=deltas, embeds=new_embeds,
+                                prev_boxes=prev_boxes))
             if delta is not None and self.agreement(new_embeds, embeds,
                                                     adapter.scores(logits)) > delta:
                 break

@@ -1,4 +1,5 @@
 from .base import DetectorAdapter
 from .detr_family import DETRFamilyAdapter
+from .two_stage import TwoStageAdapter
 
-__all__ = ['DetectorAdapter', 'DETRFamilyAdapter']
+__all__ = ['DetectorAdapter', 'DETRFamilyAdapter', 'TwoStageAdapter']

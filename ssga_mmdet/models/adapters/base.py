@@ -58,9 +58,11 @@ class DetectorAdapter(metaclass=ABCMeta):
         """(B, N, K) logits -> (B, N) best foreground probability."""
 
     @abstractmethod
-    def stage_loss(self, logits: Tensor, boxes: Tensor, deltas: Tensor, frame: FrameObjects,
+    def stage_loss(self, stage: dict, frame: FrameObjects,
                    data_samples: List[DetDataSample]) -> Dict[str, Tensor]:
-        """One stage's loss, computed the way the base detector computes its own."""
+        """One stage's loss, computed the way the base detector computes its own, from the
+        head's output for that stage (``logits``, ``boxes`` B_i, ``deltas``, ``prev_boxes``
+        B_{i-1})."""
 
     @abstractmethod
     def predict(self, logits: Tensor, boxes: Tensor, deltas: Optional[Tensor],

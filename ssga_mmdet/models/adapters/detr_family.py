@@ -70,10 +70,10 @@ class DETRFamilyAdapter(DetectorAdapter):
             return logits.sigmoid().max(-1).values
         return logits.softmax(-1)[..., :-1].max(-1).values
 
-    def stage_loss(self, logits: Tensor, boxes: Tensor, deltas: Tensor, frame: FrameObjects,
+    def stage_loss(self, stage: dict, frame: FrameObjects,
                    data_samples: List[DetDataSample]) -> Dict[str, Tensor]:
         loss_cls, loss_bbox, loss_iou = self.detector.bbox_head.loss_by_feat_single(
-            logits, boxes, [s.gt_instances for s in data_samples],
+            stage['logits'], stage['boxes'], [s.gt_instances for s in data_samples],
             [s.metainfo for s in data_samples])
         return dict(loss_cls=loss_cls, loss_bbox=loss_bbox, loss_iou=loss_iou)
 

@@ -1,8 +1,9 @@
 """Two-stage detectors (Faster R-CNN, Cascade R-CNN and other ``TwoStageDetector`` with an
 RPN and a shared-FC bbox head) through mmdet's RPN head, RoI extractor and bbox head.
 
-The objects are the top ``num_objects`` RPN proposals, not all of them (cost: one stage on
-1000 proposals at D = 1024 is ~13 GFLOPs, on 300 a third of that). Per object:
+The objects are the top ``num_objects`` RPN proposals, not all of them (cost: a stage at
+D = 1024 costs ~10 GFLOPs on 300 objects, ~3.5 on 100, and the base bbox head ~8 on 300
+instead of ~28 on mmdet's 1000 test proposals). Per object:
 
     dE_0  the bbox head's shared-FC feature (ConvFCBBoxHead's shared convs/fcs, before fc_cls
           and fc_reg), e.g. 1024-d for Shared2FCBBoxHead
@@ -56,9 +57,7 @@ class TwoStageAdapter(DetectorAdapter):
             for Faster R-CNN); base_deltas (B, N, 4 or 4 * num_classes): those deltas;
         logit_sum (B, N, K) or None: the sum of the earlier cascade stages' logits;
         valid (B, N): False for padding (images of a batch with fewer than N proposals
-            repeat their last one); img_shapes: (h, w) per image, to clip boxes;
-        refined: (B_i, B_{i-1}) per ``refine`` call, from which ``stage_loss`` reads the
-            boxes a stage's deltas were regressed from.
+            repeat their last one); img_shapes: (h, w) per image, to clip boxes.
     """
 
     def __init__(self, detector: nn.Module, num_objects: int = 300):
@@ -170,7 +169,7 @@ class TwoStageAdapter(DetectorAdapter):
         state = dict(
             rois=rois[:, 1:].view(b, n, 4), base_deltas=bbox_pred.view(b, n, -1),
             logit_sum=None if logit_sum is None else logit_sum.view(b, n, -1),
-            valid=torch.stack(valid), img_shapes=[m['img_shape'] for m in metas], refined=[])
+            valid=torch.stack(valid), img_shapes=[m['img_shape'] for m in metas])
         logits = cls_score.view(b, n, -1)
         return FrameObjects(feats=tuple(feats), embeds=embeds.view(b, n, -1), boxes=boxes,
                             boxes_xyxy=boxes, logits=logits, scores=self.scores(logits),
@@ -208,7 +207,6 @@ class TwoStageAdapter(DetectorAdapter):
         coder = self.head.bbox_coder
         new = torch.stack([get_box_tensor(coder.decode(b, d, max_shape=shape))
                            for b, d, shape in zip(boxes, deltas, frame.state['img_shapes'])])
-        frame.state['refined'].append((new, boxes))
         return new
 
     def scores(self, logits: Tensor) -> Tensor:
@@ -216,16 +214,8 @@ class TwoStageAdapter(DetectorAdapter):
         ensemble of ``predict``: these scores only weigh objects in the stop criterion)."""
         return logits.softmax(-1)[..., :-1].max(-1).values
 
-    def _input_boxes(self, boxes: Tensor, frame: FrameObjects) -> Tensor:
-        """B_{i-1}, the boxes ``refine`` turned into ``boxes`` (= B_i)."""
-        for new, prev in frame.state['refined']:
-            if new is boxes:
-                return prev
-        raise ValueError('stage_loss takes the boxes returned by this adapter\'s refine on the '
-                         'same frame (the boxes the deltas were applied to are kept there)')
-
     # ---------------------------------------------------------------- loss and results
-    def stage_loss(self, logits: Tensor, boxes: Tensor, deltas: Tensor, frame: FrameObjects,
+    def stage_loss(self, stage: dict, frame: FrameObjects,
                    data_samples: List[DetDataSample]) -> Dict[str, Tensor]:
         """The bbox head's loss (loss_cls, acc, loss_bbox) on the objects the R-CNN sampler
         draws after assigning GT to the stage's input boxes B_{i-1}; regression targets are
@@ -236,7 +226,7 @@ class TwoStageAdapter(DetectorAdapter):
             raise ValueError('the detector has no train_cfg.rcnn: stage losses need its '
                              'assigner and sampler')
         head = self.head
-        prev = self._input_boxes(boxes, frame)
+        logits, deltas, prev = stage['logits'], stage['deltas'], stage['prev_boxes']
         gts, gts_ignore, _ = unpack_gt_instances(data_samples)
         n = prev.shape[1]
         sampling_results, picked = [], []

@@ -1,0 +1,225 @@
+"""SSGAVideoDetector around mmdet's own Faster R-CNN and Cascade R-CNN configs (shrunk):
+training step, exactness of the untrained model, top-K objects, stage targets, online
+inference — on CPU with tiny inputs."""
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from mmdet.registry import MODELS
+from mmdet.structures import DetDataSample, TrackDataSample
+from mmengine.structures import InstanceData
+
+import ssga_mmdet  # noqa: F401
+from ssga_mmdet.models.adapters.two_stage import TwoStageAdapter, check_bbox_head
+from ssga_mmdet.models.frame_objects import NeighbourFrame
+
+sys.path.insert(0, str(Path(__file__).parent))
+from tiny_models import tiny_detector_cfg  # noqa: E402
+
+H = W = 64
+FAMILY = ['faster_rcnn', 'cascade_rcnn']
+GT_BOXES = torch.tensor([[10., 12., 30., 40.], [35., 5., 60., 30.]])
+
+
+def build(name, num_stages=2, frozen_modules=None, **head):
+    torch.manual_seed(0)
+    head = dict(num_stages=num_stages, glimpse_scales=(2.0, 1.5, 1.2, 1.0)[-num_stages:],
+                roi_extractor=dict(
+                    type='SingleRoIExtractor', out_channels=256,
+                    roi_layer=dict(type='RoIAlign', output_size=7, sampling_ratio=2),
+                    featmap_strides=[4, 8, 16, 32]), **head)
+    model = MODELS.build(dict(type='SSGAVideoDetector', detector=tiny_detector_cfg(name),
+                              ssga_head=head, unfrozen_detector_modules=frozen_modules))
+    model.init_weights()
+    assert isinstance(model.adapter, TwoStageAdapter)
+    return model
+
+
+def frame_sample(frame_id, video_id=1, img_id=None, with_gt=True):
+    meta = dict(img_id=frame_id if img_id is None else img_id, frame_id=frame_id,
+                video_id=video_id, img_shape=(H, W), ori_shape=(H, W), scale_factor=(1., 1.),
+                batch_input_shape=(H, W), pad_shape=(H, W))
+    sample = DetDataSample(metainfo=meta)
+    if with_gt:
+        sample.gt_instances = InstanceData(bboxes=GT_BOXES.clone(), labels=torch.tensor([1, 2]))
+    return sample
+
+
+def train_sample(key_frame, ref_frames):
+    track = TrackDataSample()
+    track.video_data_samples = [frame_sample(key_frame)] + [
+        frame_sample(f, img_id=key_frame if f == key_frame else f) for f in ref_frames]
+    track.set_metainfo(dict(key_frames_inds=[0],
+                            ref_frames_inds=list(range(1, len(ref_frames) + 1))))
+    return track
+
+
+def clip(num_frames, video_id=1):
+    track = TrackDataSample()
+    track.video_data_samples = [frame_sample(t, video_id, img_id=video_id * 100 + t,
+                                             with_gt=False) for t in range(num_frames)]
+    return track
+
+
+def perturb_stages(model, scale=0.2):
+    """Give the zero-initialised stage layers weights, as training would."""
+    gen = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        for p in model.ssga_head.parameters():
+            p.add_(torch.randn(p.shape, generator=gen) * scale)
+
+
+def assert_same_instances(a, b, exact=True):
+    for key in ('bboxes', 'scores', 'labels'):
+        x, y = getattr(a, key), getattr(b, key)
+        assert x.shape == y.shape, key
+        if exact:
+            assert torch.equal(x, y), key
+        else:
+            torch.testing.assert_close(x, y, atol=1e-3, rtol=1e-4, msg=key)
+
+
+@pytest.mark.parametrize('name', FAMILY)
+def test_train_step_gives_every_stage_a_loss_and_grads_only_where_unfrozen(name):
+    model = build(name)
+    model.train()
+    # two samples: the second references its key frame itself (a padded still image)
+    tracks = [train_sample(5, [3, 4]), train_sample(7, [7, 6])]
+    losses = model.loss(torch.randn(2, 3, 3, H, W), tracks)
+    for stage in ('s1', 's2'):
+        for key in ('loss_cls', 'loss_bbox', 'acc'):
+            assert torch.isfinite(losses[f'{stage}.{key}']).all(), (stage, key)
+    assert any(k.startswith('base.') and 'rpn' in k for k in losses)  # the detector's own
+    total, _ = model.parse_losses(losses)  # as the runner does (the RPN's are per level)
+    total.backward()
+
+    classifiers = tuple(f'detector.{m}.' for m in model.adapter.classifier_modules)
+    with_grad = {n for n, p in model.named_parameters() if p.grad is not None}
+    assert with_grad, 'no gradients at all'
+    assert all(n.startswith(('ssga_head.',) + classifiers) for n in with_grad), \
+        sorted(n for n in with_grad if not n.startswith(('ssga_head.',) + classifiers))
+    assert f'detector.{model.adapter.classifier_modules[-1]}.weight' in with_grad
+    assert any(n.startswith('ssga_head.stages.1.') for n in with_grad)
+    assert not any(n.startswith('detector.backbone') for n in with_grad)
+
+
+def test_wholly_frozen_detector_trains_only_the_head():
+    model = build('faster_rcnn', frozen_modules=[])  # no base loss: rpn_head.predict objects
+    model.train()
+    losses = model.loss(torch.randn(1, 3, 3, H, W), [train_sample(5, [3, 4])])
+    assert not any(k.startswith('base.') for k in losses)
+    assert all(torch.isfinite(losses[f's{i}.loss_cls']) for i in (1, 2))
+    model.parse_losses(losses)[0].backward()
+    with_grad = {n for n, p in model.named_parameters() if p.grad is not None}
+    assert with_grad and all(n.startswith('ssga_head.') for n in with_grad)
+
+
+@pytest.mark.parametrize('name', FAMILY)
+def test_untrained_model_predicts_what_the_base_detector_predicts(name):
+    model = build(name)
+    model.eval()
+    image = torch.randn(1, 3, H, W)
+    assert model.detector.test_cfg.rpn.max_per_img <= model.adapter.num_objects  # no top-K
+    with torch.no_grad():
+        base = model.detector.predict(image, [frame_sample(0)])[0].pred_instances
+        model.ssga_head.max_stages = 0  # no stage: the base prediction, exactly
+        assert len(base) > 0
+        assert_same_instances(model.predict_frame(image, frame_sample(0, video_id=2)), base)
+
+        model.ssga_head.max_stages = None
+        frame, _ = model.adapter.frame_objects(model.adapter.extract_feat(image),
+                                               [frame_sample(0)])
+        neighbours = [NeighbourFrame.of(frame, 0, model.ssga_head.num_levels)] * 2
+        outputs = model.ssga_head(frame, neighbours, model.adapter)
+        for out in outputs:  # untrained stages keep C_0 and B_0
+            assert torch.equal(out['logits'], frame.logits)
+            torch.testing.assert_close(out['boxes'], frame.boxes, atol=1e-3, rtol=1e-5)
+        if name == 'cascade_rcnn':  # class-agnostic boxes: also the final detections
+            result = model.adapter.predict(outputs[-1]['logits'], outputs[-1]['boxes'],
+                                           outputs[-1]['deltas'], frame, [frame_sample(0)])[0]
+            assert_same_instances(result, base, exact=False)
+
+
+@pytest.mark.parametrize('name', FAMILY)
+def test_top_k_objects_predict_the_base_detector_on_those_proposals(name):
+    model = build(name)
+    model.eval()
+    adapter = TwoStageAdapter(model.detector, num_objects=10)
+    image, sample = torch.randn(1, 3, H, W), frame_sample(0)
+    with torch.no_grad():
+        feats = adapter.extract_feat(image)
+        proposals = model.detector.rpn_head.predict(feats, [sample], rescale=False)
+        assert len(proposals[0]) > 10
+        base = model.detector.roi_head.predict(feats, [proposals[0][:10]], [sample])[0]
+        frame, _ = adapter.frame_objects(feats, [sample])
+        assert frame.embeds.shape == (1, 10, adapter.embed_dims)
+        result = adapter.predict(frame.logits, frame.boxes, None, frame, [sample])[0]
+    assert_same_instances(result, base)
+
+
+@pytest.mark.parametrize('name', FAMILY)
+def test_stage_targets_are_aligned_with_the_objects(name):
+    """Logits and deltas equal to each object's own targets give ~zero loss and 100% acc."""
+    model = build(name)
+    model.eval()
+    adapter = model.adapter
+    samples = [frame_sample(0), frame_sample(1)]
+    with torch.no_grad():
+        frame = adapter.objects(adapter.extract_feat(torch.randn(2, 3, H, W)),
+                                [GT_BOXES.repeat(20, 1) + torch.rand(40, 4) * 6 - 3,
+                                 GT_BOXES[:1] + torch.rand(7, 4)], [s.metainfo for s in samples])
+    assert frame.state['valid'].sum(1).tolist() == [40, 7]  # the second image is padded
+    prev = frame.boxes
+    boxes = adapter.refine(prev, torch.zeros_like(prev), 1.0, frame)
+    labels, deltas = [], []
+    for b, s in enumerate(samples):  # what the assigner gives every object of B_{i-1}
+        assigned = adapter._assigner.assign(InstanceData(priors=prev[b]), s.gt_instances)
+        gt = s.gt_instances.bboxes[(assigned.gt_inds - 1).clamp(min=0)]
+        labels.append(torch.where(assigned.gt_inds > 0, assigned.labels, 3))
+        deltas.append(adapter.head.bbox_coder.encode(prev[b], gt))
+    labels, deltas = torch.stack(labels), torch.stack(deltas)
+    logits = torch.nn.functional.one_hot(labels, 4).float() * 50
+    stage = dict(logits=logits, boxes=boxes, deltas=deltas, prev_boxes=prev)
+    losses = adapter.stage_loss(stage, frame, samples)
+    assert float(losses['acc']) == 100.0
+    assert float(losses['loss_cls']) < 1e-6 and float(losses['loss_bbox']) < 1e-5
+    wrong = adapter.stage_loss(dict(stage, deltas=deltas + 0.5), frame, samples)
+    assert float(wrong['loss_bbox']) > 0.1
+
+
+@pytest.mark.parametrize('name', FAMILY)
+def test_online_predict_over_a_clip_and_dynamic_stop(name):
+    model = build(name, num_stages=3)
+    perturb_stages(model)
+    model.eval()
+    images = torch.randn(1, 4, 3, H, W)
+    with torch.no_grad():
+        model.ssga_head.delta = 1.0  # never agree: every stage
+        out = model.predict(images, [clip(4)])[0]
+        assert model.stages_used[-4:] == [3, 3, 3, 3]
+        for sample in out:
+            inst = sample.pred_instances
+            assert inst.bboxes.shape[1] == 4 and len(inst.scores) == len(inst.labels)
+            assert torch.isfinite(inst.bboxes).all()
+            assert (inst.bboxes[:, 2:] <= torch.tensor([W, H])).all()
+        model.ssga_head.delta = -1.0  # always agree: one stage
+        model.predict(images, [clip(4, video_id=2)])
+        assert model.stages_used[-4:] == [1, 1, 1, 1]
+
+
+def test_unsupported_settings_are_refused():
+    model = build('faster_rcnn')
+    frame, _ = model.adapter.frame_objects(
+        model.adapter.extract_feat(torch.randn(1, 3, H, W)), [frame_sample(0)])
+    with pytest.raises(ValueError, match='alpha'):
+        model.adapter.refine(frame.boxes, torch.zeros_like(frame.boxes), 0.5, frame)
+    head = MODELS.build(dict(type='ConvFCBBoxHead', num_shared_fcs=1, num_reg_fcs=1,
+                             in_channels=8, fc_out_channels=16, roi_feat_size=2, num_classes=3))
+    with pytest.raises(ValueError, match='shared-FC'):
+        check_bbox_head(head)
+    head = MODELS.build(dict(type='Shared2FCBBoxHead', in_channels=8, fc_out_channels=16,
+                             roi_feat_size=2, num_classes=3,
+                             loss_cls=dict(type='CrossEntropyLoss', use_sigmoid=True)))
+    with pytest.raises(ValueError, match='softmax'):
+        check_bbox_head(head)
