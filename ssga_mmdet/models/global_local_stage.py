@@ -15,35 +15,40 @@ from torch import Tensor, nn
 
 class GlobalLocalStage(nn.Module):
     """Args:
-        embed_dims (int): D, width of the object embeddings dE.
+        embed_dims (int): D, width of the object embeddings dE (the base detector's).
+        hidden_dims (int): H, width the aggregation works in; below D for wide two-stage
+            embeddings (1024-d R-CNN features) so that a stage stays cheap.
         feat_channels (int): C, channels of the neighbour feature maps F_i.
         roi_size (int): S, side of the RoIAlign output.
         num_heads (int): heads of the cross-attention M; also the groups of the S x S conv that
-            shrinks an RoI feature to one D-vector (cheap: C*D*S*S/num_heads weights).
+            shrinks an RoI feature to one H-vector (cheap: C*H*S*S/num_heads weights).
         cls_out_channels (int): outputs of the stage classifier (the base head's convention).
-        ffn_ratio (int): hidden width of sigma as a multiple of D.
+        ffn_ratio (int): hidden width of sigma as a multiple of H.
         dropout (float): dropout in M and sigma.
     """
 
-    def __init__(self, embed_dims: int, feat_channels: int, roi_size: int, num_heads: int,
-                 cls_out_channels: int, ffn_ratio: int = 4, dropout: float = 0.0):
+    def __init__(self, embed_dims: int, hidden_dims: int, feat_channels: int, roi_size: int,
+                 num_heads: int, cls_out_channels: int, ffn_ratio: int = 4,
+                 dropout: float = 0.0):
         super().__init__()
-        self.local_proj = nn.Sequential(  # R's output (B*N, C, S, S) -> (B*N, D)
-            nn.Conv2d(feat_channels, embed_dims, roi_size, groups=num_heads),
-            nn.Flatten(1), nn.LayerNorm(embed_dims))
-        self.global_proj = nn.Sequential(  # P
-            nn.LayerNorm(embed_dims), nn.Linear(embed_dims, embed_dims), nn.ReLU(inplace=True),
-            nn.Linear(embed_dims, embed_dims))
+        self.local_proj = nn.Sequential(  # R's output (B*N, C, S, S) -> (B*N, H)
+            nn.Conv2d(feat_channels, hidden_dims, roi_size, groups=num_heads),
+            nn.Flatten(1), nn.LayerNorm(hidden_dims))
+        self.global_proj = nn.Sequential(  # P: (B, N, D) -> (B, N, H)
+            nn.LayerNorm(embed_dims), nn.Linear(embed_dims, hidden_dims), nn.ReLU(inplace=True),
+            nn.Linear(hidden_dims, hidden_dims))
         self.cross_attn = nn.MultiheadAttention(  # M
-            embed_dims, num_heads, dropout=dropout, batch_first=True)
+            hidden_dims, num_heads, dropout=dropout, batch_first=True)
+        self.combine = nn.Linear(hidden_dims, embed_dims)  # G, back to D for the residual
         self.ffn = nn.Sequential(  # sigma
-            nn.LayerNorm(embed_dims), nn.Linear(embed_dims, ffn_ratio * embed_dims),
+            nn.LayerNorm(embed_dims), nn.Linear(embed_dims, ffn_ratio * hidden_dims),
             nn.ReLU(inplace=True), nn.Dropout(dropout),
-            nn.Linear(ffn_ratio * embed_dims, embed_dims))
+            nn.Linear(ffn_ratio * hidden_dims, embed_dims))
         self.cls = nn.Linear(embed_dims, cls_out_channels)  # N_cls = base classifier + this
         self.reg = nn.Sequential(  # N_box
-            nn.Linear(embed_dims, embed_dims), nn.ReLU(inplace=True), nn.Linear(embed_dims, 4))
-        for last in (self.cross_attn.out_proj, self.ffn[-1], self.cls, self.reg[-1]):
+            nn.Linear(embed_dims, hidden_dims), nn.ReLU(inplace=True),
+            nn.Linear(hidden_dims, 4))
+        for last in (self.combine, self.ffn[-1], self.cls, self.reg[-1]):
             nn.init.zeros_(last.weight)
             nn.init.zeros_(last.bias)
 
@@ -53,10 +58,10 @@ class GlobalLocalStage(nn.Module):
 
         Returns dE_i (B, N, D), class logits (B, N, cls_out_channels), box deltas (B, N, 4).
         """
-        b, n, d = embeds.shape
-        local = self.local_proj(roi_feats).view(b, n, d)  # L_i
-        glob = self.global_proj(embeds)  # G_i
+        b, n, _ = embeds.shape
+        local = self.local_proj(roi_feats).view(b, n, -1)  # L_i (B, N, H)
+        glob = self.global_proj(embeds)  # G_i (B, N, H)
         attended, _ = self.cross_attn(local, glob, glob, need_weights=False)  # M(L_i, G_i)
-        x = embeds + attended  # G: residual combine with dE_{i-1}
+        x = embeds + self.combine(attended)  # G: residual combine with dE_{i-1}
         x = x + self.ffn(x)  # sigma
         return x, base_classifier(x) + self.cls(x), self.reg(x)

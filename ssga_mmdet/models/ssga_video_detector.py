@@ -14,7 +14,8 @@ import torch
 from mmdet.models.detectors import DetectionTransformer, TwoStageDetector
 from mmdet.registry import MODELS
 from mmdet.structures import DetDataSample, TrackDataSample
-from mmengine.config import ConfigDict
+from mmengine.config import Config, ConfigDict
+from mmengine.hub import get_config
 from mmengine.model import BaseModel
 from torch import Tensor
 
@@ -35,6 +36,22 @@ def build_adapter(detector, **options) -> DetectorAdapter:
                     f'(TwoStageDetector) detectors, not {type(detector).__name__}')
 
 
+def resolve_detector_cfg(detector: dict) -> ConfigDict:
+    """A detector config, or ``dict(config='mmdet::...py' or a file path, **overrides)``: the
+    ``model`` of that config file with ``overrides`` merged in (mmengine's rules, ``_delete_``
+    included). The second form lets an SSGA config take a detector from a config file that
+    also defines datasets, which mmengine forbids listing beside another dataset base."""
+    detector = copy.deepcopy(dict(detector))
+    source = detector.pop('config', None)
+    if source is None:
+        return ConfigDict(detector)
+    cfg = get_config(source) if '::' in source else Config.fromfile(source)
+    if 'model' not in cfg:
+        raise KeyError(f'detector config {source} defines no model')
+    cfg.merge_from_dict(dict(model=detector))
+    return ConfigDict(cfg.model.to_dict())
+
+
 def track_preprocessor_cfg(detector: dict) -> dict:
     """The wrapper's data preprocessor: the base detector's own mean/std/padding settings,
     batching T frames per sample (mmdet's ``TrackDataPreprocessor``)."""
@@ -47,7 +64,9 @@ def track_preprocessor_cfg(detector: dict) -> dict:
 @MODELS.register_module()
 class SSGAVideoDetector(BaseModel):
     """Args:
-        detector (dict): any mmdet DETR-family or two-stage detector config.
+        detector (dict): any mmdet DETR-family or two-stage detector config, or
+            ``dict(config=PATH, **overrides)`` to take it from a config file (see
+            ``resolve_detector_cfg``).
         ssga_head (dict): a ``StepwiseGLAHead`` config; ``embed_dims`` and
             ``cls_out_channels`` default to the detector's.
         frozen_detector (bool): freeze the base detector's weights, as the paper does when
@@ -73,7 +92,7 @@ class SSGAVideoDetector(BaseModel):
                  init_cfg=None):
         if stage_order not in STAGE_ORDERS:
             raise ValueError(f'stage_order must be one of {STAGE_ORDERS}, got {stage_order!r}')
-        detector = ConfigDict(copy.deepcopy(detector))  # mmdet reads train_cfg.rpn as attributes
+        detector = resolve_detector_cfg(detector)  # ConfigDict: mmdet reads train_cfg.rpn
         if data_preprocessor is None:
             data_preprocessor = track_preprocessor_cfg(detector)
         detector.pop('data_preprocessor', None)  # frames arrive preprocessed by the wrapper
@@ -98,6 +117,31 @@ class SSGAVideoDetector(BaseModel):
             for name, param in self.detector.named_parameters():
                 param.requires_grad_(name in trainable)
         self.trains_detector = not frozen_detector or bool(trainable)
+
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys,
+                              unexpected_keys, error_msgs):
+        """Accept a plain checkpoint of the base detector, as mmdet writes it for the
+        detector alone (``backbone.…``, ``bbox_head.…``): its keys are moved under
+        ``detector.``. Since mmengine loads non-strictly, a checkpoint that would leave any
+        backbone or neck weight unloaded is refused here instead of training from random
+        weights; other mismatches (e.g. a class count) are reported by mmengine by name."""
+        own = f'{prefix}detector.'
+        theirs = [k for k in state_dict if k.startswith(prefix)]
+        if not any(k.startswith(own) for k in theirs):
+            top = {name for name, _ in self.detector.named_children()}
+            for key in theirs:
+                if key[len(prefix):].split('.', 1)[0] in top:
+                    state_dict[own + key[len(prefix):]] = state_dict.pop(key)
+        needed = [f'{own}{k}' for k in self.detector.state_dict()
+                  if k.split('.', 1)[0] in ('backbone', 'neck')]
+        missing = [k for k in needed if k not in state_dict]
+        if missing:
+            raise KeyError(
+                f'checkpoint lacks {len(missing)} of the {len(needed)} backbone/neck weights of '
+                f'the wrapped {type(self.detector).__name__} (e.g. {missing[:3]}): it is not a '
+                f'checkpoint of this detector or of SSGA on it')
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys,
+                                      unexpected_keys, error_msgs)
 
     def train(self, mode: bool = True):
         super().train(mode)

@@ -21,6 +21,8 @@ class StepwiseGLAHead(BaseModule):
         num_stages (int): l, the number of stages = past frames used in training.
         embed_dims (int): D of the object embeddings; filled in from the base detector by
             ``SSGAVideoDetector`` when omitted.
+        hidden_dims (int, optional): width the stages aggregate in (default D); e.g. 256 for
+            1024-d R-CNN embeddings keeps a stage about 1 GFLOP at 300 objects.
         cls_out_channels (int): filled in from the base detector's head.
         num_heads (int): heads of the cross-attention.
         roi_extractor (dict): mmdet RoI extractor over the neighbour's feature levels (R);
@@ -42,6 +44,7 @@ class StepwiseGLAHead(BaseModule):
     def __init__(self,
                  num_stages: int = 4,
                  embed_dims: Optional[int] = None,
+                 hidden_dims: Optional[int] = None,
                  cls_out_channels: Optional[int] = None,
                  num_heads: int = 8,
                  roi_extractor: dict = dict(
@@ -76,7 +79,8 @@ class StepwiseGLAHead(BaseModule):
         if roi_size[0] != roi_size[1]:
             raise ValueError(f'square RoIs expected, got output_size {roi_size}')
         self.stages = nn.ModuleList(
-            GlobalLocalStage(embed_dims, self.roi_extractor.out_channels, roi_size[0], num_heads,
+            GlobalLocalStage(embed_dims, hidden_dims or embed_dims,
+                             self.roi_extractor.out_channels, roi_size[0], num_heads,
                              cls_out_channels, ffn_ratio, dropout) for _ in range(num_stages))
         self.glimpse_scales = tuple(float(s) for s in glimpse_scales)
         self.alpha = alpha

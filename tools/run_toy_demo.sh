@@ -1,0 +1,47 @@
+#!/usr/bin/env bash
+# The README's main job on the embedded default, ToyVID, following the two-step recipe:
+#   1. train the single-frame base detector with plain mmdet,
+#   2. finetune SSGA on it with the base frozen but for its classifier,
+# then score both on the same validation videos and print the leaderboard rows.
+# Each step is skipped when its output exists (delete work_dirs/toy_demo to start over).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+py=${PYTHON_BIN:-.venv/bin/python}
+data=${TOY_DATA:-data/toy_vid}
+out=${WORK_DIR:-work_dirs/toy_demo}
+base_cfg=configs/toy/faster-rcnn_r18-tiny_fpn_1xb8-8e_toyvid.py
+ssga_cfg=configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-2e_toyvid.py
+data_opts=(train_dataloader.dataset.data_root="$data/" val_dataloader.dataset.data_root="$data/"
+           test_dataloader.dataset.data_root="$data/"
+           val_evaluator.ann_file="$data/annotations/toy_vid_val.json"
+           test_evaluator.ann_file="$data/annotations/toy_vid_val.json")
+last_ckpt() { ls -t "$1"/epoch_*.pth 2>/dev/null | head -n 1; }
+
+if [ ! -f "$data/annotations/toy_vid_val.json" ]; then
+    echo "== generating ToyVID in $data"
+    "$py" tools/dataset_converters/make_toy_vid.py "$data"
+fi
+
+if [ -z "$(last_ckpt "$out/base")" ]; then
+    echo "== step 1: training the single-frame base detector ($base_cfg)"
+    "$py" tools/train.py "$base_cfg" --work-dir "$out/base" --cfg-options "${data_opts[@]}" \
+        val_evaluator.outfile_prefix="$out/base/val"
+fi
+base_ckpt=$(last_ckpt "$out/base")
+
+if [ -z "$(last_ckpt "$out/ssga")" ]; then
+    echo "== step 2: finetuning SSGA on $base_ckpt ($ssga_cfg)"
+    "$py" tools/train.py "$ssga_cfg" --work-dir "$out/ssga" --cfg-options "${data_opts[@]}" \
+        load_from="$base_ckpt" val_evaluator.outfile_prefix="$out/ssga/val"
+fi
+ssga_ckpt=$(last_ckpt "$out/ssga")
+
+echo "== scoring the base detector and +SSGA on the ToyVID val videos"
+"$py" tools/test.py "$base_cfg" "$base_ckpt" --work-dir "$out/base" \
+    --cfg-options "${data_opts[@]}" test_evaluator.outfile_prefix="$out/base/test"
+"$py" tools/test.py "$ssga_cfg" "$ssga_ckpt" --work-dir "$out/ssga" \
+    --cfg-options "${data_opts[@]}" test_evaluator.outfile_prefix="$out/ssga/test"
+
+echo "== leaderboard (ToyVID val, percent)"
+"$py" tools/misc/compare_leaderboards.py base="$out/base/test.leaderboard.json" \
+    +SSGA="$out/ssga/test.leaderboard.json" --out "$out/leaderboard.md"
