@@ -1,14 +1,17 @@
-# SSGA finetune of the ToyVID base detector (step 2 of the two-step recipe): the base is
-# frozen but for its classifier, 4 stages refine its top-100 objects with the 4 previous frames.
+# SSGA finetune of the ToyVID base detector (step 2 of the two-step recipe): 4 stages refine
+# its top-100 objects with the 4 previous frames. Unlike the paper's recipe (and the ImageNet
+# VID configs) the base is frozen whole, classifier included, so that +SSGA is compared with
+# exactly the detector it was trained on.
 _base_ = ['../_base_/datasets/toy_vid.py', 'mmdet::_base_/default_runtime.py']
 custom_imports = dict(imports=['ssga_mmdet'], allow_failed_imports=False)
 
 num_stages = {{_base_.num_ref_frames}}
 model = dict(
     type='SSGAVideoDetector',
-    detector=dict(config='{{ fileDirname }}/../toy/faster-rcnn_r18-tiny_fpn_1xb8-8e_toyvid.py'),
+    detector=dict(config='{{ fileDirname }}/../toy/faster-rcnn_r18-tiny_fpn_1xb8-2e_toyvid.py'),
     adapter=dict(num_objects=100),
     frozen_detector=True,
+    unfrozen_detector_modules=[],
     stage_order={{_base_.stage_order}},
     ssga_head=dict(
         num_stages=num_stages,
@@ -25,20 +28,22 @@ model = dict(
 # The base detector's checkpoint (step 1); tools/run_toy_demo.sh passes it.
 load_from = None
 
-max_epochs = 2
-train_cfg = dict(type='EpochBasedTrainLoop', max_epochs=max_epochs, val_interval=max_epochs)
+# 300 iterations of 4 key frames (each with 4 references): about 4 minutes on 2 cores.
+max_iters = 300
+train_cfg = dict(type='IterBasedTrainLoop', max_iters=max_iters, val_interval=max_iters)
 val_cfg = dict(type='ValLoop')
 test_cfg = dict(type='TestLoop')
 param_scheduler = [
     dict(type='LinearLR', start_factor=0.01, by_epoch=False, begin=0, end=50),
-    dict(type='MultiStepLR', by_epoch=True, milestones=[max_epochs], gamma=0.1)
+    dict(type='MultiStepLR', by_epoch=False, milestones=[250], gamma=0.1)
 ]
 optim_wrapper = dict(
     type='OptimWrapper',
-    optimizer=dict(type='AdamW', lr=2e-4, weight_decay=1e-4),
+    optimizer=dict(type='AdamW', lr=5e-4, weight_decay=1e-4),
     clip_grad=dict(max_norm=1.0))
 custom_hooks = [dict(type='DynamicStopHook', delta=0.9)]
 default_hooks = dict(
     logger=dict(interval=20),
-    checkpoint=dict(interval=max_epochs, max_keep_ckpts=1))
+    checkpoint=dict(by_epoch=False, interval=max_iters, max_keep_ckpts=1))
+log_processor = dict(by_epoch=False)
 randomness = dict(seed=0)
