@@ -22,7 +22,7 @@ IMAGENET = [c for c in CONFIGS if c.endswith('_imagenetvid.py')]
 def test_the_shipped_configs_are_there():
     names = {osp.basename(c) for c in IMAGENET}
     for detector in ('deformable-detr', 'conditional-detr', 'dab-detr', 'dino-4scale',
-                     'faster-rcnn'):
+                     'faster-rcnn', 'smca-detr'):
         assert any(n.startswith(f'ssga_{detector}_r50') for n in names), detector
 
 

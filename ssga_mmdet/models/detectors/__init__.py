@@ -1,0 +1,3 @@
+from .smca_detr import SMCADETR, SMCADETRHead
+
+__all__ = ['SMCADETR', 'SMCADETRHead']
