@@ -2,7 +2,8 @@
 # The README's main job on the embedded default, ToyVID, following the two-step recipe:
 #   1. train the single-frame base detector with plain mmdet,
 #   2. finetune SSGA on it with the base frozen but for its classifier,
-# then score both on the same validation videos and print the leaderboard rows.
+# then score both on the same validation videos and print the leaderboard rows: the base,
+# +SSGA with every stage (delta 1.0) and +SSGA with the dynamic stop at the default delta 0.9.
 # Each step is skipped when its output exists (delete work_dirs/toy_demo to start over).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -15,7 +16,8 @@ data_opts=(train_dataloader.dataset.data_root="$data/" val_dataloader.dataset.da
            test_dataloader.dataset.data_root="$data/"
            val_evaluator.ann_file="$data/annotations/toy_vid_val.json"
            test_evaluator.ann_file="$data/annotations/toy_vid_val.json")
-last_ckpt() { ls -t "$1"/epoch_*.pth 2>/dev/null | head -n 1; }
+no_val=(val_cfg=None val_dataloader=None val_evaluator=None)  # each model is scored once, below
+last_ckpt() { if [ -f "$1/last_checkpoint" ]; then cat "$1/last_checkpoint"; fi; }  # mmengine's
 
 if [ ! -f "$data/annotations/toy_vid_val.json" ]; then
     echo "== generating ToyVID in $data"
@@ -25,23 +27,27 @@ fi
 if [ -z "$(last_ckpt "$out/base")" ]; then
     echo "== step 1: training the single-frame base detector ($base_cfg)"
     "$py" tools/train.py "$base_cfg" --work-dir "$out/base" --cfg-options "${data_opts[@]}" \
-        val_evaluator.outfile_prefix="$out/base/val"
+        "${no_val[@]}"
 fi
 base_ckpt=$(last_ckpt "$out/base")
 
 if [ -z "$(last_ckpt "$out/ssga")" ]; then
     echo "== step 2: finetuning SSGA on $base_ckpt ($ssga_cfg)"
     "$py" tools/train.py "$ssga_cfg" --work-dir "$out/ssga" --cfg-options "${data_opts[@]}" \
-        load_from="$base_ckpt" val_evaluator.outfile_prefix="$out/ssga/val"
+        load_from="$base_ckpt" "${no_val[@]}"
 fi
 ssga_ckpt=$(last_ckpt "$out/ssga")
 
 echo "== scoring the base detector and +SSGA on the ToyVID val videos"
 "$py" tools/test.py "$base_cfg" "$base_ckpt" --work-dir "$out/base" \
     --cfg-options "${data_opts[@]}" test_evaluator.outfile_prefix="$out/base/test"
-"$py" tools/test.py "$ssga_cfg" "$ssga_ckpt" --work-dir "$out/ssga" \
-    --cfg-options "${data_opts[@]}" test_evaluator.outfile_prefix="$out/ssga/test"
+for delta in 1.0 0.9; do
+    "$py" tools/test.py "$ssga_cfg" "$ssga_ckpt" --work-dir "$out/ssga_delta$delta" \
+        --cfg-options "${data_opts[@]}" custom_hooks.0.delta=$delta \
+        test_evaluator.outfile_prefix="$out/ssga_delta$delta/test"
+done
 
-echo "== leaderboard (ToyVID val, percent)"
+echo "== leaderboard (ToyVID val, percent; stages used per frame in each stages_used_test.json)"
 "$py" tools/misc/compare_leaderboards.py base="$out/base/test.leaderboard.json" \
-    +SSGA="$out/ssga/test.leaderboard.json" --out "$out/leaderboard.md"
+    "+SSGA delta 0.9=$out/ssga_delta0.9/test.leaderboard.json" \
+    "+SSGA all stages=$out/ssga_delta1.0/test.leaderboard.json" --out "$out/leaderboard.md"

@@ -5,6 +5,7 @@ from collections import Counter
 from typing import Optional
 
 from mmdet.registry import HOOKS
+from mmengine.dist import all_gather_object, is_main_process
 from mmengine.hooks import Hook
 from mmengine.model import is_model_wrapper
 
@@ -45,8 +46,9 @@ class DynamicStopHook(Hook):
 
     def _report(self, runner, mode: str) -> None:
         model = self._model(runner)
-        used = list(model.stages_used)
-        if not used:
+        # every rank detects its own videos: gather them all (a no-op in one process)
+        used = [n for rank in all_gather_object(list(model.stages_used)) for n in rank]
+        if not used or not is_main_process():
             return
         histogram = dict(sorted(Counter(used).items()))
         mean = sum(used) / len(used)
