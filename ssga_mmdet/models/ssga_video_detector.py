@@ -22,6 +22,7 @@ from torch import Tensor
 from ..stage_order import STAGE_ORDERS
 from .adapters import DETRFamilyAdapter, DetectorAdapter, TwoStageAdapter
 from .adapters.base import unfrozen_parameter_names
+from .checkpoint_mapping import prepare_wrapper_state_dict
 from .frame_memory import FrameMemory
 from .frame_objects import NeighbourFrame
 
@@ -124,22 +125,9 @@ class SSGAVideoDetector(BaseModel):
         detector alone (``backbone.…``, ``bbox_head.…``): its keys are moved under
         ``detector.``. Since mmengine loads non-strictly, a checkpoint that would leave any
         backbone or neck weight unloaded is refused here instead of training from random
-        weights; other mismatches (e.g. a class count) are reported by mmengine by name."""
-        own = f'{prefix}detector.'
-        theirs = [k for k in state_dict if k.startswith(prefix)]
-        if not any(k.startswith(own) for k in theirs):
-            top = {name for name, _ in self.detector.named_children()}
-            for key in theirs:
-                if key[len(prefix):].split('.', 1)[0] in top:
-                    state_dict[own + key[len(prefix):]] = state_dict.pop(key)
-        needed = [f'{own}{k}' for k in self.detector.state_dict()
-                  if k.split('.', 1)[0] in ('backbone', 'neck')]
-        missing = [k for k in needed if k not in state_dict]
-        if missing:
-            raise KeyError(
-                f'checkpoint lacks {len(missing)} of the {len(needed)} backbone/neck weights of '
-                f'the wrapped {type(self.detector).__name__} (e.g. {missing[:3]}): it is not a '
-                f'checkpoint of this detector or of SSGA on it')
+        weights; what else will not load (e.g. a classifier whose class count differs) is
+        logged by name and left to training. See ``checkpoint_mapping``."""
+        prepare_wrapper_state_dict(self, state_dict, prefix)
         super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys,
                                       unexpected_keys, error_msgs)
 
