@@ -46,6 +46,7 @@ def load_tool(relative_path: str):
 
 train_tool = load_tool('tools/train.py')
 converter = load_tool('tools/model_converters/coco_to_vid_classes.py')
+train_frames_only = load_tool('tools/dataset_converters/imagenet_vid_to_coco.py').train_frames_only
 
 
 @contextmanager
@@ -371,12 +372,8 @@ def write_coco(path, root, folder, num_images, video):
 
 
 def write_train_frames_json(src, dst):
-    """docs/two_step_recipe.md's snippet: the VID json cut to its training frames."""
-    data = json.loads(Path(src).read_text())
-    keep = {im['id'] for im in data['images'] if im.get('is_vid_train_frame')}
-    data['images'] = [im for im in data['images'] if im['id'] in keep]
-    data['annotations'] = [a for a in data['annotations'] if a['image_id'] in keep]
-    Path(dst).write_text(json.dumps(data))
+    """The VID json cut to its training frames, as the ImageNet VID converter writes it."""
+    Path(dst).write_text(json.dumps(train_frames_only(json.loads(Path(src).read_text()))))
 
 
 def test_step1_data_settings_read_vid_training_frames_and_det_images(tmp_path):

@@ -106,15 +106,22 @@ def test_imagenet_vid_train_split_field_by_field(tmp_path):
     assert {a['instance_id'] for a in anns if a['category_id'] == 1} == {1}
 
 
-def test_cli_writes_three_files_that_pass_the_checker_and_load(tmp_path):
+def test_cli_writes_the_files_that_pass_the_checker_and_load(tmp_path):
     make_ilsvrc(tmp_path / 'ILSVRC')
     out = tmp_path / 'out'
     vid_tool.main([str(tmp_path / 'ILSVRC'), '-o', str(out)])
     assert sorted(p.name for p in out.iterdir()) == [
-        'imagenet_det_30cls.json', 'imagenet_vid_train.json', 'imagenet_vid_val.json']
+        'imagenet_det_30cls.json', 'imagenet_vid_train.json',
+        'imagenet_vid_train_15frames.json', 'imagenet_vid_val.json']
     for name in ('imagenet_det_30cls.json', 'imagenet_vid_train.json',
                  'imagenet_vid_val.json'):
         assert check_tool.main([str(out / name)]) == 0
+    frames = json.loads((out / 'imagenet_vid_train_15frames.json').read_text())
+    full = json.loads((out / 'imagenet_vid_train.json').read_text())
+    assert [im for im in full['images'] if im['is_vid_train_frame']] == frames['images']
+    kept = {im['id'] for im in frames['images']}
+    assert frames['annotations'] == [a for a in full['annotations'] if a['image_id'] in kept]
+    assert len(frames['images']) == 15 < len(full['images'])
     val = json.loads((out / 'imagenet_vid_val.json').read_text())
     assert [a['instance_id'] for a in val['annotations']] == [1, 1]
     assert not any(img['is_vid_train_frame'] for img in val['images'])

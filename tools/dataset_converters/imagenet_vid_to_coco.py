@@ -46,7 +46,17 @@ from tqdm import tqdm
 VID_TRAIN_FRAMES_PER_VIDEO = 15
 SPLIT_LISTS = dict(train='VID_train_15frames.txt', val='VID_val_videos.txt')
 OUTPUT_NAMES = dict(train='imagenet_vid_train.json', val='imagenet_vid_val.json',
-                    det='imagenet_det_30cls.json')
+                    det='imagenet_det_30cls.json',
+                    train_frames='imagenet_vid_train_15frames.json')
+
+
+def train_frames_only(data: dict) -> dict:
+    """The VID train json cut to its key frames (``is_vid_train_frame``) and their boxes:
+    what a single-frame detector trains on with mmdet's CocoDataset, which reads every image
+    of a json (step 1 of the two-step recipe, configs/vid_base)."""
+    keep = {im['id'] for im in data['images'] if im.get('is_vid_train_frame')}
+    return dict(data, images=[im for im in data['images'] if im['id'] in keep],
+                annotations=[a for a in data['annotations'] if a['image_id'] in keep])
 
 
 def default_categories() -> List[dict]:
@@ -287,8 +297,13 @@ def convert_ilsvrc(root: str, out_dir: str,
                                 'Annotations/DET/train exists')
     os.makedirs(out_dir, exist_ok=True)
     written = {}
+    outputs = []
     for part, convert, args in jobs:
         data = convert(*args)
+        outputs.append((part, data))
+        if part == 'train':
+            outputs.append(('train_frames', train_frames_only(data)))
+    for part, data in outputs:
         written[part] = osp.join(out_dir, OUTPUT_NAMES[part])
         with open(written[part], 'w') as f:
             json.dump(data, f)
