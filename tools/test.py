@@ -35,7 +35,8 @@ from mmdet.evaluation import DumpDetResults
 from mmdet.utils import setup_cache_size_limit_of_dynamo
 
 sys.path.insert(0, osp.dirname(osp.abspath(__file__)))
-from train import add_common_args, build_runner, load_config  # noqa: E402
+from train import (add_common_args, build_runner, check_local_checkpoint,  # noqa: E402
+                   load_config)
 
 PREFIX_METRICS = ('VIDMetric', 'CocoMetric')  # metrics whose outfile_prefix test.py fills
 
@@ -148,6 +149,7 @@ def main(argv=None):
     setup_cache_size_limit_of_dynamo()
     if '://' not in args.checkpoint and not osp.isfile(args.checkpoint):
         raise FileNotFoundError(f'checkpoint not found: {args.checkpoint}')
+    check_local_checkpoint(args.checkpoint)
     cfg = load_config(args.config, args.cfg_options, args.launcher, args.work_dir)
     cfg.work_dir = osp.abspath(cfg.work_dir)
     cfg.load_from = args.checkpoint

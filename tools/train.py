@@ -19,12 +19,14 @@ from mmengine.config import Config, DictAction
 from mmengine.logging import print_log
 from mmengine.registry import RUNNERS
 from mmengine.runner import Runner
+from mmengine.runner.checkpoint import find_latest_checkpoint
 
 from mmdet.utils import setup_cache_size_limit_of_dynamo
 
 # Lets mmengine's own checkpoints load under torch >= 2.6 (weights_only) for every config,
 # plain mmdet ones too (and registers the plugin's modules, as custom_imports would).
 import ssga_mmdet.compat  # noqa: F401,E402
+from ssga_mmdet.compat.safe_checkpoint import check_checkpoint  # noqa: E402
 
 CFG_OPTIONS_HELP = (
     'override config settings, key=value pairs merged into the config, e.g. '
@@ -104,6 +106,13 @@ def setup_cpu_distributed(cfg: Config) -> None:
               f'rank {dist.get_rank()} of {dist.get_world_size()}', logger='current')
 
 
+def check_local_checkpoint(path) -> None:
+    """A truncated, corrupt or refused (non-allow-listed pickle) local checkpoint fails
+    here with a message naming the file (torch's name none); URLs are left to mmengine."""
+    if path and '://' not in str(path) and osp.isfile(path):
+        check_checkpoint(path)
+
+
 def build_runner(cfg: Config):
     setup_cpu_distributed(cfg)
     if 'runner_type' in cfg:
@@ -135,6 +144,8 @@ def main(argv=None):
         if '://' not in args.resume and not osp.isfile(args.resume):
             raise FileNotFoundError(f'--resume checkpoint not found: {args.resume}')
         cfg.resume, cfg.load_from = True, args.resume
+    check_local_checkpoint(cfg.get('load_from') or (
+        find_latest_checkpoint(cfg.work_dir) if cfg.get('resume') else None))
 
     build_runner(cfg).train()
 

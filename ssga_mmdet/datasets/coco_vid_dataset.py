@@ -10,9 +10,13 @@ What it adds to mmdet's ``BaseVideoDataset``, which SSGA's online memory needs:
   field (the FGFA / mmtracking 15-frames-per-video protocol), otherwise every frame, minus
   those that ``filter_cfg`` rejects. All frames stay in their video as reference frames;
 - images without ``video_id`` (ImageNet DET, COCO) become one-frame videos, so VID and DET
-  files can be mixed with mmengine's ``ConcatDataset``.
+  files can be mixed with mmengine's ``ConcatDataset``;
+- skipped annotations (unknown category ids, boxes under one pixel, boxes outside their
+  image) and listed videos without images are counted and reported in one warning.
 """
+import logging
 import os.path as osp
+from collections import Counter
 from typing import Any, List
 
 import mmengine.fileio as fileio
@@ -76,6 +80,9 @@ class CocoVIDDataset(BaseVideoDataset):
                 raise ValueError(f'{self.ann_file}: no "{key}" list')
         self._check_unique_ids(coco)
         self._resolve_classes(coco)
+        self._file_cat_ids = {cat['id'] for cat in coco.dataset['categories']}
+        self.skipped_annotations = Counter()
+        self._unknown_cat_ids = set()
         images = coco.dataset['images']
         # Stills need video ids that cannot clash with the file's own.
         next_video_id = max((img['video_id'] for img in images if 'video_id' in img),
@@ -101,7 +108,31 @@ class CocoVIDDataset(BaseVideoDataset):
             self._check_frame_ids(video_id, [f['frame_id'] for f in frames])
             data_list.append(
                 dict(video_id=video_id, images=frames, video_length=len(frames)))
+        listed = [v['id'] for v in coco.dataset.get('videos') or [] if 'id' in v]
+        self.empty_videos = sorted(set(listed) - set(videos))
+        self._warn_skipped()
         return data_list
+
+    def _warn_skipped(self) -> None:
+        """One warning for what loading skipped: annotations by reason (``ignore: true``
+        ones and those of categories left out of ``metainfo['classes']`` are not counted:
+        they are skipped on purpose) and videos of the ``videos`` list without images."""
+        parts = []
+        skipped = self.skipped_annotations
+        if skipped['unknown category']:
+            parts.append(f'{skipped["unknown category"]} with category ids not in the file\'s '
+                         f'categories {sorted(self._unknown_cat_ids)[:10]}')
+        if skipped['size']:
+            parts.append(f'{skipped["size"]} with zero or negative size (w or h < 1 pixel)')
+        if skipped['outside']:
+            parts.append(f'{skipped["outside"]} outside their image')
+        if parts:
+            print_log(f'{self.ann_file}: skipped {sum(skipped.values())} annotations: '
+                      + ', '.join(parts), 'current', level=logging.WARNING)
+        if self.empty_videos:
+            print_log(f'{self.ann_file}: {len(self.empty_videos)} videos of "videos" have no '
+                      f'images, skipped: ids {self.empty_videos[:10]}', 'current',
+                      level=logging.WARNING)
 
     def _check_unique_ids(self, coco: COCO) -> None:
         # pycocotools indexes by id, so a repeated id would silently drop data.
@@ -150,21 +181,33 @@ class CocoVIDDataset(BaseVideoDataset):
         """Frame info of one image (fields in the class docstring).
 
         Same box rules as ``BaseVideoDataset.parse_data_info`` (boxes outside the image,
-        under one pixel or of unknown classes are skipped), but a json ``instance_id`` of 0
-        is kept: mmdet treats it as missing.
+        under one pixel or of unknown classes are skipped, counted in
+        ``skipped_annotations`` by reason and reported by ``load_data_list``), but a json
+        ``instance_id`` of 0 is kept: mmdet treats it as missing.
         """
+        skipped = getattr(self, 'skipped_annotations', Counter())
+        file_cat_ids = getattr(self, '_file_cat_ids', None)
         img = raw_data_info['raw_img_info']
         info = dict(img, img_id=img['id'])
         prefix = self.data_prefix.get('img_path')
         info['img_path'] = osp.join(prefix, img['file_name']) if prefix else img['file_name']
         instances = []
         for k, ann in enumerate(raw_data_info['raw_ann_info']):
-            if ann.get('ignore', False) or ann['category_id'] not in self.cat2label:
+            if ann.get('ignore', False):
+                continue
+            if ann['category_id'] not in self.cat2label:
+                if file_cat_ids is not None and ann['category_id'] not in file_cat_ids:
+                    skipped['unknown category'] += 1
+                    self._unknown_cat_ids.add(ann['category_id'])
                 continue
             x1, y1, w, h = ann['bbox']
+            if ann.get('area', w * h) <= 0 or w < 1 or h < 1:
+                skipped['size'] += 1
+                continue
             inter_w = max(0, min(x1 + w, img['width']) - max(x1, 0))
             inter_h = max(0, min(y1 + h, img['height']) - max(y1, 0))
-            if inter_w * inter_h == 0 or ann.get('area', w * h) <= 0 or w < 1 or h < 1:
+            if inter_w * inter_h == 0:
+                skipped['outside'] += 1
                 continue
             instance = dict(
                 bbox=[x1, y1, x1 + w, y1 + h],

@@ -48,15 +48,18 @@ class DynamicStopHook(Hook):
         model = self._model(runner)
         # every rank detects its own videos: gather them all (a no-op in one process)
         used = [n for rank in all_gather_object(list(model.stages_used)) for n in rank]
-        if not used or not is_main_process():
+        if not used:
             return
         histogram = dict(sorted(Counter(used).items()))
         mean = sum(used) / len(used)
+        # on every rank: mmengine's LoggerHook writes the metrics json from each rank
+        runner.message_hub.update_info(f'{mode}/mean_stages_used', mean)
+        if not is_main_process():
+            return
         runner.logger.info(
             f'SSGA {mode}: delta={model.ssga_head.delta}, max_stages='
             f'{model.ssga_head.test_stages}, mean stages used {mean:.3f} over {len(used)} '
             f'frames, histogram {histogram}')
-        runner.message_hub.update_info(f'{mode}/mean_stages_used', mean)
         with open(osp.join(runner.work_dir, f'stages_used_{mode}.json'), 'w') as f:
             json.dump(dict(delta=model.ssga_head.delta, max_stages=model.ssga_head.test_stages,
                            mean=mean, histogram=histogram, per_frame=used), f)
