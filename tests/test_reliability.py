@@ -264,7 +264,6 @@ def test_long_stream_reports_rss_and_latency(capsys):
 
 
 # ------------------------------------------------------------- distributed
-@pytest.mark.slow
 def test_dist_test_metrics_equal_single_process(tmp_path):
     """tools/dist_test.sh, 2 gloo processes, 2 val videos: TrackImgSampler keeps each video
     on one rank in frame order; the metrics equal a single-process run's exactly."""
@@ -310,7 +309,6 @@ def test_dist_test_metrics_equal_single_process(tmp_path):
 
 
 # ------------------------------------------------------------------ resume
-@pytest.mark.slow
 def test_training_killed_mid_way_resumes_to_the_same_weights(tmp_path):
     """The toy SSGA config, 8 iterations from a random base (seed 0, in-process data
     loading): killed with SIGKILL once iteration 4's checkpoint is written, resumed with

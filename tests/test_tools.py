@@ -206,7 +206,6 @@ def test_test_tool_errors_are_clear(tmp_path):
         train.main([str(tmp_path / 'missing.py')])
 
 
-@pytest.mark.slow
 def test_dist_train_runs_on_cpu_with_gloo(toy, work, base_ckpt):
     env = dict(os.environ, OMP_NUM_THREADS='1', PYTHON=sys.executable, PORT='29517')
     proc = subprocess.run(
