@@ -3,7 +3,6 @@ prefix mapped, changed class counts reported by name, backbone/neck required), S
 checkpoints and --resume still load, the COCO -> VID class converter, and the step-1
 configs of the two-step recipe (plain mmdet, same detector as the SSGA configs)."""
 import copy
-import importlib.util
 import itertools
 import json
 import logging
@@ -28,6 +27,7 @@ from ssga_mmdet.models.checkpoint_mapping import (CheckpointMismatchError, group
 
 sys.path.insert(0, str(Path(__file__).parent))
 from tiny_models import tiny_detector_cfg  # noqa: E402
+from tool_loading import load_tool  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 BASE_CFG = 'configs/toy/faster-rcnn_r18-tiny_fpn_1xb8-2e_toyvid.py'
@@ -36,12 +36,6 @@ VID = tuple(name for _, name in IMAGENET_VID_CLASSES)
 _names = itertools.count()
 
 
-def load_tool(relative_path: str):
-    path = REPO / relative_path
-    spec = importlib.util.spec_from_file_location(f'tool_{path.stem}', path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 train_tool = load_tool('tools/train.py')

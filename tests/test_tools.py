@@ -1,7 +1,6 @@
 """The command-line tools end to end on the shipped ToyVID configs, on a ToyVID made tiny
 (2 train videos, 1 val video, 6 frames): train (plain mmdet base, then SSGA on it, resume),
 test (--out pkl/json, --show-dir, leaderboard files), benchmark, get_flops, demo_video."""
-import importlib.util
 import json
 import os
 import pickle
@@ -14,6 +13,9 @@ import cv2
 import pytest
 
 from ssga_mmdet.datasets.toy_vid import make_toy_vid
+
+sys.path.insert(0, str(Path(__file__).parent))
+from tool_loading import load_tool  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 BASE_CFG = 'configs/toy/faster-rcnn_r18-tiny_fpn_1xb8-2e_toyvid.py'
@@ -41,16 +43,6 @@ def run(*args, check=True):
     return proc.returncode, output
 
 
-def load_tool(relative_path: str):
-    path = REPO / relative_path
-    spec = importlib.util.spec_from_file_location(f'tool_{path.stem}', path)
-    module = importlib.util.module_from_spec(spec)
-    sys.path.insert(0, str(path.parent))
-    try:
-        spec.loader.exec_module(module)
-    finally:
-        sys.path.remove(str(path.parent))
-    return module
 
 
 @pytest.fixture(scope='module')

@@ -1,8 +1,8 @@
 """ToyVID generator: determinism, the written formats (json, XML, lists) against each other
 and against the ILSVRC converter, coverage of the evaluation buckets in the default val split,
 and that degraded frames really lose the detail that tells the classes apart."""
-import importlib.util
 import json
+import sys
 import xml.etree.ElementTree as ET
 from collections import Counter, defaultdict
 from pathlib import Path
@@ -17,16 +17,13 @@ from ssga_mmdet.datasets.toy_vid import (DEGRADATIONS, MAX_BURST_LEN, TOY_VID_CA
                                          TOY_VID_CLASSES, make_toy_vid)
 from ssga_mmdet.evaluation.motion_iou import SPEED_BINS, motion_ious, speed_bin
 
+sys.path.insert(0, str(Path(__file__).parent))
+from tool_loading import load_tool  # noqa: E402
+
 REPO = Path(__file__).resolve().parents[1]
 SMALL = dict(num_videos=(3, 2), num_frames=8)
 
 
-def load_tool(relative_path):
-    path = REPO / relative_path
-    spec = importlib.util.spec_from_file_location(path.stem, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def load(path):

@@ -1,8 +1,8 @@
 """The ImageNet VID / KITTI-MOTS converters and the COCO-VID checker, on fixtures written
 into tmp_path and checked field by field."""
 import copy
-import importlib.util
 import json
+import sys
 from pathlib import Path
 
 import cv2
@@ -12,15 +12,12 @@ from pycocotools import mask as mask_utils
 
 from ssga_mmdet.datasets import CocoVIDDataset, check_vid_annotations
 
+sys.path.insert(0, str(Path(__file__).parent))
+from tool_loading import load_tool  # noqa: E402
+
 REPO = Path(__file__).resolve().parents[1]
 
 
-def load_tool(relative_path):
-    path = REPO / relative_path
-    spec = importlib.util.spec_from_file_location(path.stem, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 vid_tool = load_tool('tools/dataset_converters/imagenet_vid_to_coco.py')
