@@ -105,7 +105,7 @@ def test_runner_checkpoint_of_the_plain_base_loads_whole_into_the_wrapper(toy, b
         assert torch.equal(loaded[key], value), key
     text = '\n'.join(log)
     assert 'a plain FasterRCNN checkpoint: its 150 keys are mapped under detector.' in text
-    assert ('trained from scratch (not in the FasterRCNN checkpoint, 112 tensors): '
+    assert ('trained from scratch (not in the FasterRCNN checkpoint, 120 tensors): '
             'ssga_head.*') in text
     assert 'shape differs' not in text and 'not used' not in text
 
@@ -124,7 +124,7 @@ def test_ssga_trains_from_the_base_and_resumes_through_tools_train(toy, base_ckp
     runner = train_tool.build_runner(cfg)
     with captured_log(runner.logger) as log:
         runner.train()
-    assert f'242 of the model\'s 242 tensors load from the checkpoint' in log
+    assert f'250 of the model\'s 250 tensors load from the checkpoint' in log
     assert any('resumed' in m and 'iter: 1' in m for m in log)
     assert (tmp_path / 'iter_2.pth').is_file()
 

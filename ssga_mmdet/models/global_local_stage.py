@@ -5,6 +5,13 @@
     dE_i = sigma(G(M(L_i, G_i), dE_{i-1}))  cross-attention, residual combine, MLP
     C_i  = N_cls(dE_i);  box delta_i = N_box(dE_i)
 
+M is a transformer decoder's cross-attention block, L_i + Attn(L_i, G_i, G_i), as in REGO (whose
+implementation the paper follows): the query keeps its own content. A bare Attn(L_i, G_i, G_i)
+only re-mixes the current frame's embeddings, so the neighbour's appearance (the sharp texture
+a blurred object lacks) would reach dE_i only through attention weights. Measured with the
+ToyVID configs (4 stages, every stage run): the bare form raised degraded-frame AP50 over the
+frozen base from 14.1 to 15.1, this block from 14.0 to 21.1.
+
 The two residual branches and the box regressor end in zero-initialised layers, and the
 classifier is the base detector's last classifier plus a zero-initialised per-stage correction,
 so an untrained stage returns the base prediction unchanged (whenever the base weights are
@@ -39,6 +46,7 @@ class GlobalLocalStage(nn.Module):
             nn.Linear(hidden_dims, hidden_dims))
         self.cross_attn = nn.MultiheadAttention(  # M
             hidden_dims, num_heads, dropout=dropout, batch_first=True)
+        self.attn_norm = nn.LayerNorm(hidden_dims)
         self.combine = nn.Linear(hidden_dims, embed_dims)  # G, back to D for the residual
         self.ffn = nn.Sequential(  # sigma
             nn.LayerNorm(embed_dims), nn.Linear(embed_dims, ffn_ratio * hidden_dims),
@@ -61,7 +69,8 @@ class GlobalLocalStage(nn.Module):
         b, n, _ = embeds.shape
         local = self.local_proj(roi_feats).view(b, n, -1)  # L_i (B, N, H)
         glob = self.global_proj(embeds)  # G_i (B, N, H)
-        attended, _ = self.cross_attn(local, glob, glob, need_weights=False)  # M(L_i, G_i)
+        attended, _ = self.cross_attn(local, glob, glob, need_weights=False)
+        attended = self.attn_norm(local + attended)  # M(L_i, G_i), (B, N, H)
         x = embeds + self.combine(attended)  # G: residual combine with dE_{i-1}
         x = x + self.ffn(x)  # sigma
         return x, base_classifier(x) + self.cls(x), self.reg(x)
