@@ -229,3 +229,52 @@ def test_matched_roi_source_trains_and_predicts():
     perturb_stages(model)
     model.ssga_head.delta = 1.0
     assert len(predict_clip(model, torch.randn(3, 3, H, W), clip(3))) == 3
+
+
+class LinearAdapter:
+    """The least an adapter must lend the head: xyxy boxes, a classifier, softmax scores."""
+
+    def __init__(self, classifier):
+        self.base_classifier = classifier
+
+    def to_xyxy(self, boxes, frame):
+        return boxes
+
+    def refine(self, boxes, deltas, alpha, frame):
+        return boxes + deltas
+
+    def class_probs(self, logits):
+        return logits.softmax(-1)
+
+    def scores(self, logits):
+        return logits.softmax(-1)[..., :-1].max(-1).values
+
+
+@pytest.mark.parametrize('stop_on,stages', [('predictions', 1), ('embeds', 3)])
+def test_stop_criterion_compares_class_distributions_or_embeddings(stop_on, stages):
+    """Stages that move the embeddings but not the prediction: comparing class distributions
+    stops after the first stage, comparing embeddings (the paper's rule) runs on."""
+    from ssga_mmdet.models import StepwiseGLAHead
+    from ssga_mmdet.models.frame_objects import FrameObjects, NeighbourFrame
+    torch.manual_seed(0)
+    head = StepwiseGLAHead(
+        num_stages=3, embed_dims=16, cls_out_channels=3, num_heads=2,
+        glimpse_scales=(1.0, 1.0, 1.0),
+        roi_extractor=dict(type='SingleRoIExtractor', out_channels=8, featmap_strides=[4],
+                           roi_layer=dict(type='RoIAlign', output_size=3, sampling_ratio=2)),
+        test_cfg=dict(delta=0.99, stop_on=stop_on))
+    for stage in head.stages:
+        torch.nn.init.normal_(stage.combine.weight, std=3.0)  # dE moves, N_cls stays zero
+    classifier = torch.nn.Linear(16, 3)
+    torch.nn.init.zeros_(classifier.weight)  # the same logits for any embedding
+    embeds = torch.rand(1, 5, 16)
+    boxes = torch.tensor([[[4., 4., 20., 20.]]]).expand(1, 5, 4)
+    frame = FrameObjects(feats=(torch.rand(1, 8, 8, 8),), embeds=embeds, boxes=boxes,
+                         boxes_xyxy=boxes, logits=classifier(embeds), scores=torch.ones(1, 5))
+    neighbours = [NeighbourFrame((torch.rand(1, 8, 8, 8),), boxes) for _ in range(3)]
+    outputs = head(frame, neighbours, LinearAdapter(classifier), delta=head.delta)
+    assert len(outputs) == stages
+    assert not torch.allclose(outputs[0]['embeds'], embeds)
+    with pytest.raises(ValueError, match="stop_on must be one of"):
+        StepwiseGLAHead(num_stages=1, embed_dims=16, cls_out_channels=3, glimpse_scales=(1.,),
+                        test_cfg=dict(stop_on='boxes'))

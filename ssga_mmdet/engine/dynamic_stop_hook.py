@@ -18,7 +18,8 @@ class DynamicStopHook(Hook):
     ``<work_dir>/stages_used_<val|test>.json``.
 
     Args:
-        delta (float, optional): cosine threshold of the dynamic stop; None keeps the model's.
+        delta (float, optional): agreement threshold of the dynamic stop (see
+            ``StepwiseGLAHead.agreement``); None keeps the model's.
         max_stages (int, optional): at most this many stages; None keeps the model's.
     """
     priority = 'NORMAL'
@@ -57,11 +58,12 @@ class DynamicStopHook(Hook):
         if not is_main_process():
             return
         runner.logger.info(
-            f'SSGA {mode}: delta={model.ssga_head.delta}, max_stages='
-            f'{model.ssga_head.test_stages}, mean stages used {mean:.3f} over {len(used)} '
+            f'SSGA {mode}: delta={model.ssga_head.delta} on {model.ssga_head.stop_on}, '
+            f'max_stages={model.ssga_head.test_stages}, mean stages used {mean:.3f} over {len(used)} '
             f'frames, histogram {histogram}')
         with open(osp.join(runner.work_dir, f'stages_used_{mode}.json'), 'w') as f:
-            json.dump(dict(delta=model.ssga_head.delta, max_stages=model.ssga_head.test_stages,
+            json.dump(dict(delta=model.ssga_head.delta, stop_on=model.ssga_head.stop_on,
+                           max_stages=model.ssga_head.test_stages,
                            mean=mean, histogram=histogram, per_frame=used), f)
 
     def before_val_epoch(self, runner) -> None:

@@ -1,5 +1,16 @@
 """The multi-stage stepwise network (paper Sec. 3.2-3.4): stage i refines the current frame's
-objects with the i-th past frame, and at test time stops once two consecutive stages agree."""
+objects with the i-th past frame, and at test time stops once two consecutive stages agree.
+
+What "agree" compares (``test_cfg.stop_on``). The paper takes the cosine similarity of the
+embeddings dE_i and dE_{i-1}. Measured on the ToyVID study's 4-stage Faster R-CNN model, that
+cosine is above 0.93 on every frame at every stage (a stage adds a residual to a 256-d
+non-negative FC feature), so delta = 0.9 always stops after stage 1 and gives back all of the
+gain on degraded frames (AP50 21.1 -> 14.1, base 14.0). The class distributions the stages
+predict do converge stage by stage (mean cosine with the previous stage's 0.80, 0.89, 0.95,
+0.97 over stages 1-4), so the default compares the predictions, class distributions and
+boxes: a frame stops once what it would report stops changing. ``stop_on='embeds'`` is the
+paper's criterion.
+"""
 from typing import List, Optional, Sequence
 
 import torch
@@ -13,6 +24,7 @@ from .frame_objects import FrameObjects, NeighbourFrame
 from .global_local_stage import GlobalLocalStage
 
 ROI_SOURCES = ('glimpse', 'matched')
+STOP_ON = ('predictions', 'embeds')
 
 
 @MODELS.register_module()
@@ -36,9 +48,11 @@ class StepwiseGLAHead(BaseModule):
             glimpse where that IoU is below ``match_iou_thr``.
         match_iou_thr (float): see ``roi_source``.
         ffn_ratio (int), dropout (float): of each stage (see ``GlobalLocalStage``).
-        test_cfg (dict): ``delta`` (stop once the score-weighted mean cosine similarity of
-            dE_i and dE_{i-1} exceeds it: 1.0 runs every stage, -1.0 only the first one)
-            and ``max_stages`` (None: all trained stages). Both can change after training.
+        test_cfg (dict): ``delta`` (stop once stage i's and stage i-1's outputs agree more
+            than this, see ``agreement``: 1.0 runs every stage, -1.0 only the first one),
+            ``stop_on`` (which outputs: 'predictions', the class distributions and boxes
+            of stage i and i-1, or 'embeds', dE_i and dE_{i-1}; see the module docstring) and
+            ``max_stages`` (None: all trained stages). All can change after training.
     """
 
     def __init__(self,
@@ -58,7 +72,7 @@ class StepwiseGLAHead(BaseModule):
                  match_iou_thr: float = 0.5,
                  ffn_ratio: int = 4,
                  dropout: float = 0.0,
-                 test_cfg: dict = dict(delta=0.9, max_stages=None),
+                 test_cfg: dict = dict(delta=0.9, stop_on='predictions', max_stages=None),
                  init_cfg=None):
         super().__init__(init_cfg=init_cfg)
         if embed_dims is None or cls_out_channels is None:
@@ -69,9 +83,10 @@ class StepwiseGLAHead(BaseModule):
         if len(glimpse_scales) != num_stages:
             raise ValueError(f'glimpse_scales needs one scale per stage: {num_stages} stages, '
                              f'{len(glimpse_scales)} scales {tuple(glimpse_scales)}')
-        unknown = set(test_cfg) - {'delta', 'max_stages'}
+        unknown = set(test_cfg) - {'delta', 'stop_on', 'max_stages'}
         if unknown:
-            raise ValueError(f'unknown test_cfg keys {sorted(unknown)}; known: delta, max_stages')
+            raise ValueError(f'unknown test_cfg keys {sorted(unknown)}; known: delta, stop_on, '
+                             f'max_stages')
         self.num_stages = num_stages
         self.roi_extractor = MODELS.build(roi_extractor)
         self.num_levels = len(self.roi_extractor.featmap_strides)
@@ -87,6 +102,9 @@ class StepwiseGLAHead(BaseModule):
         self.roi_source = roi_source
         self.match_iou_thr = match_iou_thr
         self.delta = test_cfg.get('delta', 0.9)
+        self.stop_on = test_cfg.get('stop_on', 'predictions')
+        if self.stop_on not in STOP_ON:
+            raise ValueError(f'test_cfg.stop_on must be one of {STOP_ON}, got {self.stop_on!r}')
         self.max_stages = test_cfg.get('max_stages', None)
 
     @property
@@ -112,7 +130,7 @@ class StepwiseGLAHead(BaseModule):
         """
         if len(neighbours) > self.num_stages:
             raise ValueError(f'{len(neighbours)} neighbours for {self.num_stages} stages')
-        embeds, boxes = frame.embeds, frame.boxes
+        embeds, boxes, logits = frame.embeds, frame.boxes, frame.logits
         outputs = []
         for i, neighbour in enumerate(neighbours):
             if len(neighbour.feats) < self.num_levels:
@@ -120,16 +138,18 @@ class StepwiseGLAHead(BaseModule):
                                  f'roi_extractor samples {self.num_levels}')
             rois = self.neighbour_rois(i, adapter.to_xyxy(boxes, frame), neighbour)
             roi_feats = self.roi_extractor(neighbour.feats[:self.num_levels], rois)
-            new_embeds, logits, deltas = self.stages[i](embeds, roi_feats,
-                                                        adapter.base_classifier)
+            new_embeds, new_logits, deltas = self.stages[i](embeds, roi_feats,
+                                                            adapter.base_classifier)
             prev_boxes = boxes.detach()  # as Deformable DETR's refinement: no grad across stages
             boxes = adapter.refine(prev_boxes, deltas, self.alpha, frame)
-            outputs.append(dict(logits=logits, boxes=boxes, deltas=deltas, embeds=new_embeds,
-                                prev_boxes=prev_boxes))
-            if delta is not None and self.agreement(new_embeds, embeds,
-                                                    adapter.scores(logits)) > delta:
-                break
-            embeds = new_embeds
+            outputs.append(dict(logits=new_logits, boxes=boxes, deltas=deltas,
+                                embeds=new_embeds, prev_boxes=prev_boxes))
+            if delta is not None:
+                scores = torch.maximum(adapter.scores(new_logits), adapter.scores(logits))
+                if self.agreement(self.similarity(outputs[-1], embeds, logits, adapter, frame),
+                                  scores) > delta:
+                    break
+            embeds, logits = new_embeds, new_logits
         return outputs
 
     def neighbour_rois(self, stage: int, boxes_xyxy: Tensor, neighbour: NeighbourFrame) -> Tensor:
@@ -145,14 +165,29 @@ class StepwiseGLAHead(BaseModule):
         batch_idx = torch.arange(b, device=glimpse.device, dtype=glimpse.dtype)
         return torch.cat([batch_idx.repeat_interleave(n)[:, None], glimpse.reshape(-1, 4)], 1)
 
+    def similarity(self, stage: dict, embeds: Tensor, logits: Tensor, adapter,
+                   frame: FrameObjects) -> Tensor:
+        """(B, N) how alike each object's outputs of this stage and of the previous one are:
+        the cosine of the class distributions times the IoU of the boxes ('predictions'),
+        or the cosine of dE_i and dE_{i-1} ('embeds')."""
+        if self.stop_on == 'embeds':
+            return F.cosine_similarity(stage['embeds'], embeds, dim=-1)
+        cos = F.cosine_similarity(adapter.class_probs(stage['logits']),
+                                  adapter.class_probs(logits), dim=-1)
+        iou = bbox_overlaps(adapter.to_xyxy(stage['boxes'], frame),
+                            adapter.to_xyxy(stage['prev_boxes'], frame), is_aligned=True)
+        return cos * iou
+
     @staticmethod
-    def agreement(new: Tensor, old: Tensor, scores: Tensor) -> float:
-        """Cosine similarity of dE_i and dE_{i-1} (B, N, D), averaged over the objects of the
-        batch with each object weighted by its score, so that the many background queries of
-        a DETR do not decide when the real objects have settled."""
-        cos = F.cosine_similarity(new, old, dim=-1).clamp(-1, 1)  # (B, N); exact bounds
-        weights = scores.detach().clamp(min=0) + 1e-6  # all-zero scores: the plain mean
-        return float((cos * weights).sum() / weights.sum())
+    def agreement(similarity: Tensor, scores: Tensor) -> float:
+        """A frame's agreement from its objects' similarities and scores (B, N), both in
+        [0, 1]: each object's disagreement (1 - similarity) is weighted by its score and the
+        least agreeing object decides, 1 - max_n score_n * (1 - similarity_n). A frame stops
+        only once every object it is confident about has settled, whatever its many
+        background objects (a DETR's empty queries, R-CNN's background proposals) do; a mean
+        over objects lets one object that still changes among settled ones stop the frame."""
+        disagreement = scores.detach().clamp(0, 1) * (1 - similarity.detach().clamp(-1, 1))
+        return float(1 - disagreement.max())
 
 
 def scale_boxes(boxes: Tensor, factor: float) -> Tensor:

@@ -58,6 +58,10 @@ class DetectorAdapter(metaclass=ABCMeta):
         """(B, N, K) logits -> (B, N) best foreground probability."""
 
     @abstractmethod
+    def class_probs(self, logits: Tensor) -> Tensor:
+        """(B, N, K) logits -> (B, N, K) the class probabilities the base head predicts."""
+
+    @abstractmethod
     def stage_loss(self, stage: dict, frame: FrameObjects,
                    data_samples: List[DetDataSample]) -> Dict[str, Tensor]:
         """One stage's loss, computed the way the base detector computes its own, from the

@@ -70,6 +70,11 @@ class DETRFamilyAdapter(DetectorAdapter):
             return logits.sigmoid().max(-1).values
         return logits.softmax(-1)[..., :-1].max(-1).values
 
+    def class_probs(self, logits: Tensor) -> Tensor:
+        if self.detector.bbox_head.loss_cls.use_sigmoid:
+            return logits.sigmoid()
+        return logits.softmax(-1)
+
     def stage_loss(self, stage: dict, frame: FrameObjects,
                    data_samples: List[DetDataSample]) -> Dict[str, Tensor]:
         loss_cls, loss_bbox, loss_iou = self.detector.bbox_head.loss_by_feat_single(

@@ -214,6 +214,10 @@ class TwoStageAdapter(DetectorAdapter):
         ensemble of ``predict``: these scores only weigh objects in the stop criterion)."""
         return logits.softmax(-1)[..., :-1].max(-1).values
 
+    def class_probs(self, logits: Tensor) -> Tensor:
+        """Softmax over the classes and background (of these logits alone, as ``scores``)."""
+        return logits.softmax(-1)
+
     # ---------------------------------------------------------------- loss and results
     def stage_loss(self, stage: dict, frame: FrameObjects,
                    data_samples: List[DetDataSample]) -> Dict[str, Tensor]:
