@@ -4,7 +4,7 @@
 PYTHON_BIN := .venv/bin/python
 PYTEST_ARGS ?=
 
-.PHONY: env test test-all demo clean
+.PHONY: env test test-all demo study clean
 
 env:
 	@bash tools/setup_env.sh
@@ -17,6 +17,11 @@ test-all: env
 
 demo: env
 	bash tools/run_toy_demo.sh
+
+# The ToyVID study (base vs +SSGA and the paper's ablations; ~45 min on 2 cores):
+# writes work_dirs/toy_study/report.md
+study: env
+	$(PYTHON_BIN) tools/toy_vid_study.py
 
 clean:
 	rm -rf work_dirs data/toy_vid .pytest_cache

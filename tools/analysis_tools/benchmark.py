@@ -1,7 +1,8 @@
 """Online speed of an SSGA model and of its base detector, side by side, in one run.
 
     python tools/analysis_tools/benchmark.py CONFIG [CHECKPOINT] [--num-frames 200]
-        [--warmup 20] [--deltas 1.0 0.9 0.8 0.7 0.5] [--plot fps.png] [--device cuda:0]
+        [--warmup 20] [--deltas 1.0 0.9 0.8 0.7 0.5] [--plot fps.png] [--out-json fps.json]
+        [--device cuda:0]
 
 What is timed (the paper's protocol): batch 1, one frame at a time in video order, model
 forward + post-processing only. The frames of the config's test set (video order, as
@@ -11,7 +12,7 @@ reading, decoding, resizing and normalising are excluded. The first ``--warmup``
 every run are untimed. On GPU each frame ends with ``torch.cuda.synchronize``.
 
 - SSGA: ``model(inputs, data_samples, mode='predict')`` on each frame: the base detector,
-  the stages that run (stopping early at cosine > delta), the memory update and rescaled
+  the stages that run (stopping early once two stages agree more than delta), the memory update and rescaled
   detections. One run per delta, memory reset before each.
 - Base: the detector wrapped inside the SSGA model, ``model.detector.predict`` on the same
   preprocessed frames as single-frame ``DetDataSample``s, i.e. the plain mmdet detector
@@ -21,6 +22,7 @@ Every figure is printed with the device it was measured on.
 """
 import argparse
 import itertools
+import json
 import platform
 import time
 from typing import Callable, List
@@ -45,6 +47,7 @@ def parse_args(argv=None):
                         help='dynamic-stop thresholds to time (1.0: every stage runs)')
     parser.add_argument('--max-stages', type=int, help='at most this many stages')
     parser.add_argument('--plot', help='write a PNG of FPS and mean stages vs delta')
+    parser.add_argument('--out-json', help='also write the figures to this json file')
     parser.add_argument('--device', default='cuda:0' if torch.cuda.is_available() else 'cpu')
     parser.add_argument('--cfg-options', nargs='+', action=DictAction,
                         help='override config settings, key=value')
@@ -112,7 +115,7 @@ def plot(path: str, rows: List[dict], base_fps: float, device: str) -> None:
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(deltas, [r['fps'] for r in rows], 'o-', color='tab:blue', label='SSGA FPS')
     ax.axhline(base_fps, color='tab:gray', ls='--', label='base detector FPS')
-    ax.set_xlabel('delta (dynamic-stop cosine threshold)')
+    ax.set_xlabel('delta (dynamic-stop agreement threshold)')
     ax.set_ylabel('FPS (batch 1)', color='tab:blue')
     ax2 = ax.twinx()
     ax2.plot(deltas, [r['stages'] for r in rows], 's-', color='tab:red', label='mean stages')
@@ -173,6 +176,10 @@ def main(argv=None):
     for r in rows:
         print(f'| SSGA | {r["delta"]:g} | {r["stages"]:.2f} | {1000 * r["seconds"]:.1f} | '
               f'{r["fps"]:.2f} | {base_s / r["seconds"]:.3f} | {name} |')
+    if args.out_json:
+        with open(args.out_json, 'w') as f:
+            json.dump(dict(device=name, input_shape=shape, num_frames=args.num_frames,
+                           base_fps=1 / base_s, rows=rows), f, indent=1)
     if args.plot:
         plot(args.plot, rows, 1 / base_s, name)
         print(f'plot written to {args.plot}')

@@ -1,0 +1,278 @@
+"""The report of a ToyVID study (``tools/toy_vid_study.py``): tables and plots from the runs'
+own outputs, so it can be rewritten without rerunning anything:
+
+    python tools/analysis_tools/toy_vid_report.py work_dirs/toy_study
+
+Reads ``test/<run>/test.leaderboard.json`` (``VIDMetric``), ``test/<run>/stages_used_test.json``
+(``DynamicStopHook``) and ``benchmark.json`` (``benchmark.py --out-json``); writes
+``report.md`` and its PNGs beside them. Figures are percent.
+"""
+import argparse
+import json
+import os.path as osp
+from typing import Dict, Optional
+
+METRICS = (('bbox_mAP', 'mAP'), ('bbox_mAP_50', 'AP50'), ('bbox_mAP_75', 'AP75'))
+SUBSETS = ('all', 'degraded', 'clean')
+# the issue's targets
+MIN_DEGRADED_GAIN = 5.0  # AP50 points on degraded frames
+MAX_CLEAN_LOSS = 0.5  # AP50 points on clean frames
+MIN_DYNAMIC_KEEP = 0.99  # of the all-stage mAP, at delta 0.9
+
+
+class Runs:
+    """The scored runs of a study directory, by run name."""
+
+    def __init__(self, study_dir: str):
+        self.dir = study_dir
+
+    def metric(self, run: str, key: str = 'bbox_mAP', subset: str = 'all') -> float:
+        path = osp.join(self.dir, 'test', run, 'test.leaderboard.json')
+        with open(path) as f:
+            subsets = json.load(f)['subsets']
+        if subset not in subsets or key not in subsets[subset]:
+            raise KeyError(f'{path}: no {key} on the {subset!r} frames')
+        return 100 * subsets[subset][key]
+
+    def stages(self, run: str) -> Optional[float]:
+        """Mean stages used per frame; None for the base detector (no stages file)."""
+        path = osp.join(self.dir, 'test', run, 'stages_used_test.json')
+        if not osp.exists(path):
+            return None
+        with open(path) as f:
+            return json.load(f)['mean']
+
+
+def table(header, rows) -> str:
+    lines = ['| ' + ' | '.join(header) + ' |', '|' + '---|' * len(header)]
+    lines += ['| ' + ' | '.join(cell(v) for v in row) + ' |' for row in rows]
+    return '\n'.join(lines)
+
+
+def cell(value) -> str:
+    if value is None:
+        return '-'
+    if isinstance(value, float):
+        return f'{value:.2f}' if abs(value) < 10 and value != round(value, 1) else f'{value:.1f}'
+    return str(value)
+
+
+def main_comparison(runs: Runs, bench: Optional[dict]) -> tuple:
+    """Rows of base / +SSGA delta 0.9 / +SSGA all stages, and the difference rows."""
+    names = [('base', 'base'), ('+SSGA delta 0.9', 'ssga4_d0.9'),
+             ('+SSGA all 4 stages', 'ssga4_all')]
+    fps_ratio = {'base': 1.0}
+    if bench:
+        for row in bench['rows']:
+            fps_ratio[{1.0: 'ssga4_all', 0.9: 'ssga4_d0.9'}.get(row['delta'], '')] = \
+                row['fps'] / bench['base_fps']
+    header = ['model'] + [f'{m} {s}' for s in SUBSETS for _, m in METRICS] + [
+        'mean stages', 'FPS / base FPS']
+    rows = []
+    for label, run in names:
+        values = [runs.metric(run, k, s) for s in SUBSETS for k, _ in METRICS]
+        rows.append([label] + values + [runs.stages(run), fps_ratio.get(run)])
+    for label, run in names[1:]:
+        diff = [b - a for a, b in zip(rows[0][1:-2], [r for r in rows if r[0] == label][0][1:-2])]
+        rows.append([f'{label} - base'] + [f'{d:+.1f}' for d in diff] + ['', ''])
+    return header, rows
+
+
+def targets(runs: Runs) -> list:
+    """(target, measured, met) for the issue's three targets."""
+    base_deg = runs.metric('base', 'bbox_mAP_50', 'degraded')
+    base_clean = runs.metric('base', 'bbox_mAP_50', 'clean')
+    out = []
+    for run, label in (('ssga4_d0.9', 'delta 0.9'), ('ssga4_all', 'all stages')):
+        gain = runs.metric(run, 'bbox_mAP_50', 'degraded') - base_deg
+        loss = base_clean - runs.metric(run, 'bbox_mAP_50', 'clean')
+        out.append((f'+SSGA ({label}) AP50 degraded >= base + {MIN_DEGRADED_GAIN}',
+                    f'{gain:+.1f}', gain >= MIN_DEGRADED_GAIN))
+        out.append((f'+SSGA ({label}) AP50 clean >= base - {MAX_CLEAN_LOSS}',
+                    f'{-loss:+.1f}', loss <= MAX_CLEAN_LOSS))
+    keep = runs.metric('ssga4_d0.9') / runs.metric('ssga4_all')
+    stages = runs.stages('ssga4_d0.9')
+    out.append((f'delta 0.9 keeps >= {MIN_DYNAMIC_KEEP:.0%} of the all-stage mAP with fewer '
+                f'than 4 stages on average', f'{keep:.1%} with {stages:.2f} stages',
+                keep >= MIN_DYNAMIC_KEEP and stages < 4))
+    return out
+
+
+def plot_bars(path: str, groups: Dict[str, list], labels: list, ylabel: str, title: str):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    width = 0.8 / len(groups)
+    for i, (name, values) in enumerate(groups.items()):
+        xs = [x + (i - (len(groups) - 1) / 2) * width for x in range(len(labels))]
+        bars = ax.bar(xs, values, width, label=name)
+        ax.bar_label(bars, fmt='%.1f', fontsize=7)
+    ax.set_xticks(range(len(labels)), labels)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_lines(path: str, xs: list, series: Dict[str, list], xlabel: str, ylabel: str,
+               title: str, right: Optional[tuple] = None):
+    """``right``: (label, values) drawn on a second y axis."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    for name, values in series.items():
+        points = [(x, v) for x, v in zip(xs, values) if v is not None]
+        ax.plot([p[0] for p in points], [p[1] for p in points], 'o-', label=name)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_xticks(xs)
+    handles = ax.get_legend_handles_labels()
+    if right:
+        ax2 = ax.twinx()
+        ax2.plot(xs, right[1], 's--', color='tab:red', label=right[0])
+        ax2.set_ylabel(right[0], color='tab:red')
+        extra = ax2.get_legend_handles_labels()
+        handles = (handles[0] + extra[0], handles[1] + extra[1])
+    ax.legend(*handles, fontsize=8, loc='best')
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_report(study_dir: str) -> str:
+    runs = Runs(study_dir)
+    bench_path = osp.join(study_dir, 'benchmark.json')
+    bench = json.load(open(bench_path)) if osp.exists(bench_path) else None
+    meta_path = osp.join(study_dir, 'study.json')
+    meta = json.load(open(meta_path)) if osp.exists(meta_path) else {}
+    out = ['# ToyVID study: SSGA vs its frozen base detector, and the ablations', '']
+    if meta:
+        took = (f'the whole study took {meta["minutes"]:.1f} min' if not meta['skipped_steps']
+                else f'the last invocation took {meta["minutes"]:.1f} min, reusing '
+                     f'{len(meta["skipped_steps"])} earlier steps')
+        out += [f'Measured on {meta["device"]}; {took} (`{meta["command"]}`). Seeds fixed '
+                f'(ToyVID seed 0, training seed 0). Each trained variant differs from the '
+                f'shipped config `{meta["ssga_config"]}` only by the options listed in '
+                f'`study.json`.', '']
+
+    # 1. base vs +SSGA
+    header, rows = main_comparison(runs, bench)
+    out += ['## 1. Base vs +SSGA (ToyVID val, 24 videos, 480 frames)', '', table(header, rows),
+            '']
+    if bench:
+        out += [f'FPS (batch 1, online, data loading excluded) on {bench["device"]}: base '
+                f'{bench["base_fps"]:.1f}; the ratio is SSGA FPS / base FPS measured side by '
+                f'side in one run.', '']
+    out += ['Targets:', '', table(['target', 'measured', 'met'],
+                                  [(t, m, 'yes' if ok else 'NO') for t, m, ok in targets(runs)]),
+            '', '![base vs SSGA](main_ap50.png)', '']
+    plot_bars(osp.join(study_dir, 'main_ap50.png'),
+              {label: [runs.metric(run, 'bbox_mAP_50', s) for s in SUBSETS]
+               for label, run in (('base', 'base'), ('+SSGA delta 0.9', 'ssga4_d0.9'),
+                                  ('+SSGA all stages', 'ssga4_all'))},
+              list(SUBSETS), 'AP50 (%)', 'ToyVID val AP50 by frame type')
+
+    # does the gain come from the past frames?
+    out += ['### Does the gain come from the past frames?', '',
+            'The 4-stage model scored on the same val frames cut into one-frame videos: its '
+            'stages then see only copies of the current frame, as at the start of a video.',
+            '', table(['model'] + [f'AP50 {s}' for s in SUBSETS] + ['mAP all'], [
+                [label] + [runs.metric(run, 'bbox_mAP_50', s) for s in SUBSETS] +
+                [runs.metric(run)] for label, run in
+                (('base', 'base'), ('+SSGA, no past frames', 'ssga4_single'),
+                 ('+SSGA, 4 past frames', 'ssga4_all'))]), '']
+
+    # 2. number of frames / stages
+    counts = [1, 2, 3, 4, 8]
+    trained = {1: 'ssga1_all', 2: 'ssga2_all', 3: 'ssga3_all', 4: 'ssga4_all', 8: 'ssga8_all'}
+    out += ['## 2. Number of frames = stages (each trained and run with that many)', '',
+            table(['frames', 'mAP', 'AP50', 'AP75', 'AP50 degraded', 'AP50 clean'],
+                  [[k, runs.metric(trained[k]), runs.metric(trained[k], 'bbox_mAP_50'),
+                    runs.metric(trained[k], 'bbox_mAP_75'),
+                    runs.metric(trained[k], 'bbox_mAP_50', 'degraded'),
+                    runs.metric(trained[k], 'bbox_mAP_50', 'clean')] for k in counts]),
+            '', '![frames](frames.png)', '']
+    plot_lines(osp.join(study_dir, 'frames.png'), counts,
+               {'mAP': [runs.metric(trained[k]) for k in counts],
+                'AP50 degraded': [runs.metric(trained[k], 'bbox_mAP_50', 'degraded')
+                                  for k in counts]},
+               'frames / stages', '%', 'Number of past frames (base mAP '
+               f'{runs.metric("base"):.1f})')
+
+    # 3. reconfigurability
+    run_k = {1: 'ssga4_max1', 2: 'ssga4_max2', 3: 'ssga4_max3', 4: 'ssga4_all'}
+    out += ['## 3. Reconfigurability: one model trained with 4 stages, run with 1..4', '',
+            table(['inference stages', 'trained with 4: mAP', 'trained with k: mAP',
+                   'trained with 4: AP50 degraded', 'trained with k: AP50 degraded'],
+                  [[k, runs.metric(run_k[k]), runs.metric(trained[k]),
+                    runs.metric(run_k[k], 'bbox_mAP_50', 'degraded'),
+                    runs.metric(trained[k], 'bbox_mAP_50', 'degraded')] for k in (1, 2, 3, 4)]),
+            '', '![reconfigurability](reconfig.png)', '']
+    plot_lines(osp.join(study_dir, 'reconfig.png'), [1, 2, 3, 4],
+               {'trained with 4 stages': [runs.metric(run_k[k]) for k in (1, 2, 3, 4)],
+                'trained with k stages': [runs.metric(trained[k]) for k in (1, 2, 3, 4)]},
+               'inference stages k', 'mAP (%)', 'Reconfigurability')
+
+    # 4. sampling order
+    orders = (('ascending', 'asc'), ('descending', 'ssga4'), ('random', 'random'))
+    out += ['## 4. Sampling order S, with and without the dynamic stop', '',
+            table(['order', 'mAP all stages', 'AP50 degraded all stages', 'mAP delta 0.9',
+                   'AP50 degraded delta 0.9', 'mean stages delta 0.9'],
+                  [[label, runs.metric(f'{v}_all'),
+                    runs.metric(f'{v}_all', 'bbox_mAP_50', 'degraded'), runs.metric(f'{v}_d0.9'),
+                    runs.metric(f'{v}_d0.9', 'bbox_mAP_50', 'degraded'),
+                    runs.stages(f'{v}_d0.9')] for label, v in orders]),
+            '', '![order](order.png)', '']
+    plot_bars(osp.join(study_dir, 'order.png'),
+              {'all stages': [runs.metric(f'{v}_all') for _, v in orders],
+               'delta 0.9': [runs.metric(f'{v}_d0.9') for _, v in orders]},
+              [label for label, _ in orders], 'mAP (%)', 'Sampling order')
+
+    # 5. delta
+    deltas = [1.0, 0.9, 0.8, 0.7, 0.5]
+    run_d = {d: 'ssga4_all' if d == 1.0 else f'ssga4_d{d}' for d in deltas}
+    fps = {r['delta']: r['fps'] for r in bench['rows']} if bench else {}
+    rows = [[d, runs.metric(run_d[d]), runs.metric(run_d[d], 'bbox_mAP_50'),
+             runs.metric(run_d[d], 'bbox_mAP_50', 'degraded'), runs.stages(run_d[d]),
+             fps[d] / bench['base_fps'] if d in fps else None] for d in deltas]
+    rows.append(['0.9, paper\'s rule (embeds)', runs.metric('ssga4_d0.9_embeds'),
+                 runs.metric('ssga4_d0.9_embeds', 'bbox_mAP_50'),
+                 runs.metric('ssga4_d0.9_embeds', 'bbox_mAP_50', 'degraded'),
+                 runs.stages('ssga4_d0.9_embeds'), None])
+    out += ['## 5. Dynamic-stop threshold delta (the 4-stage model)', '',
+            'The stop compares two consecutive stages\' predictions (class distributions and '
+            'boxes, `stop_on=\'predictions\'`, the default); the last row compares their '
+            'embeddings dE_i and dE_{i-1}, as the paper does.', '',
+            table(['delta', 'mAP', 'AP50', 'AP50 degraded', 'mean stages', 'FPS / base FPS'],
+                  rows), '', '![delta](delta.png)', '']
+    plot_lines(osp.join(study_dir, 'delta.png'), deltas,
+               {'mAP': [runs.metric(run_d[d]) for d in deltas]}, 'delta', 'mAP (%)',
+               'Dynamic stop', right=('mean stages', [runs.stages(run_d[d]) for d in deltas]))
+
+    # 6. RoI source
+    out += ['## 6. Where stage i samples the neighbour: glimpse vs matched RoIs', '',
+            table(['RoI source', 'mAP', 'AP50', 'AP75', 'AP50 degraded', 'AP50 clean'],
+                  [[label, runs.metric(run), runs.metric(run, 'bbox_mAP_50'),
+                    runs.metric(run, 'bbox_mAP_75'), runs.metric(run, 'bbox_mAP_50', 'degraded'),
+                    runs.metric(run, 'bbox_mAP_50', 'clean')]
+                   for label, run in (('glimpse', 'ssga4_all'), ('matched', 'matched_all'))]),
+            '']
+    path = osp.join(study_dir, 'report.md')
+    with open(path, 'w') as f:
+        f.write('\n'.join(out) + '\n')
+    return path
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('study_dir', help='the --work-dir of tools/toy_vid_study.py')
+    print(f'report written to {write_report(parser.parse_args().study_dir)}')
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,235 @@
+"""The ToyVID study: does SSGA beat its frozen base detector, and do the paper's ablations hold
+at small scale? One command, fixed seeds, about 45 minutes on 2 CPU cores:
+
+    python tools/toy_vid_study.py [--work-dir work_dirs/toy_study] [--data data/toy_vid]
+        [--jobs 2]            (or: make study)
+
+1. generates ToyVID (seed 0) unless ``--data`` holds it;
+2. trains the single-frame base detector once (step 1 of the two-step recipe);
+3. finetunes SSGA on it with the base frozen (step 2) in every trained variant of the
+   ablations: 1, 2, 3, 4 and 8 stages (descending order, glimpse RoIs), ascending and random
+   order, matched RoIs;
+4. scores each with ``tools/test.py`` on the ToyVID val videos (``VIDMetric``: all, degraded
+   and clean frames), the 4-stage model also at delta 0.9 / 0.8 / 0.7 / 0.5, with 1..3 stages,
+   and on the val frames cut into one-frame videos (no past frame at all);
+5. times base vs SSGA side by side with ``tools/analysis_tools/benchmark.py``;
+6. writes ``<work-dir>/report.md`` with its tables and PNG plots.
+
+Every step is a subprocess of the project's own tools, exactly as a user runs them, and is
+skipped when its output exists (delete the work dir to start over). Training and scoring run
+``--jobs`` at a time with one torch thread each; the benchmark runs alone afterwards.
+"""
+import argparse
+import json
+import os
+import os.path as osp
+import platform
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+ROOT = osp.dirname(osp.dirname(osp.abspath(__file__)))
+BASE_CFG = 'configs/toy/faster-rcnn_r18-tiny_fpn_1xb8-2e_toyvid.py'
+SSGA_CFG = 'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py'
+# glimpse scale of stage i when a model has l stages: farthest frame (stage 1) widest
+GLIMPSE_SCALES = {1: [3.0], 2: [3.0, 2.0], 3: [3.0, 2.0, 1.5], 4: [3.0, 2.0, 1.5, 1.0],
+                  8: [3.0, 2.5, 2.0, 1.75, 1.5, 1.25, 1.0, 1.0]}
+
+
+def stages_options(num: int) -> list:
+    return [f'model.ssga_head.num_stages={num}',
+            f'model.ssga_head.glimpse_scales={GLIMPSE_SCALES[num]}'.replace(' ', ''),
+            f'train_dataloader.dataset.pipeline.0.num_ref_frames={num}',
+            f'train_dataloader.dataset.pipeline.0.frame_range={max(8, num)}']
+
+
+def order_options(order: str) -> list:
+    return [f'model.stage_order={order}', f'train_dataloader.dataset.pipeline.0.order={order}']
+
+
+# trained SSGA variants: name -> (what differs from the shipped config, cfg-options)
+VARIANTS = {
+    'ssga4': ('4 stages, descending, glimpse (the shipped config)', []),
+    'ssga1': ('1 stage', stages_options(1)),
+    'ssga2': ('2 stages', stages_options(2)),
+    'ssga3': ('3 stages', stages_options(3)),
+    'ssga8': ('8 stages', stages_options(8)),
+    'asc': ('ascending order', order_options('ascending')),
+    'random': ('random order', order_options('random')),
+    'matched': ('matched RoIs', ['model.ssga_head.roi_source=matched']),
+}
+DELTAS = (0.9, 0.8, 0.7, 0.5)
+
+
+def evaluations() -> list:
+    """(run name, variant or 'base', test cfg-options, val json) of every scoring."""
+    runs = [('base', 'base', [], 'val')]
+    for name in VARIANTS:
+        runs.append((f'{name}_all', name, ['custom_hooks.0.delta=1.0'], 'val'))
+    for name in ('ssga4', 'asc', 'random'):
+        runs.append((f'{name}_d0.9', name, ['custom_hooks.0.delta=0.9'], 'val'))
+    for delta in DELTAS[1:]:
+        runs.append((f'ssga4_d{delta}', 'ssga4', [f'custom_hooks.0.delta={delta}'], 'val'))
+    runs.append(('ssga4_d0.9_embeds', 'ssga4', ['custom_hooks.0.delta=0.9',
+                                                'model.ssga_head.test_cfg.stop_on=embeds'], 'val'))
+    for k in (1, 2, 3):
+        runs.append((f'ssga4_max{k}', 'ssga4',
+                     ['custom_hooks.0.delta=1.0', f'custom_hooks.0.max_stages={k}'], 'val'))
+    runs.append(('ssga4_single', 'ssga4', ['custom_hooks.0.delta=1.0'], 'single'))
+    return runs
+
+
+class Study:
+
+    def __init__(self, args):
+        self.out = osp.abspath(args.work_dir)
+        self.data = osp.abspath(args.data)
+        self.jobs = args.jobs
+        self.py = sys.executable
+        os.makedirs(self.out, exist_ok=True)
+        self.log = open(osp.join(self.out, 'study.log'), 'a')
+        self.timings = {}
+        self.skipped = []  # steps whose output existed: then the wall time is not the study's
+
+    # ------------------------------------------------------------ running the tools
+    def run(self, name: str, cmd: list, threads: int) -> None:
+        env = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
+        start = time.time()
+        self.say(f'start {name}')
+        with open(osp.join(self.out, f'{name}.stdout'), 'w') as f:
+            proc = subprocess.run(cmd, cwd=ROOT, env=env, stdout=f, stderr=subprocess.STDOUT)
+        self.timings[name] = time.time() - start
+        if proc.returncode:
+            raise RuntimeError(f'{name} failed (exit {proc.returncode}); see '
+                               f'{osp.join(self.out, name + ".stdout")}')
+        self.say(f'done  {name} in {self.timings[name]:.0f} s')
+
+    def say(self, text: str) -> None:
+        line = f'[{time.strftime("%H:%M:%S")}] {text}'
+        print(line, flush=True)
+        self.log.write(line + '\n')
+        self.log.flush()
+
+    def data_options(self, val: str = 'val') -> list:
+        ann = f'{self.data}/annotations/toy_vid_{val}.json'
+        root = f'{self.data}/'
+        return [f'train_dataloader.dataset.data_root={root}',
+                f'val_dataloader.dataset.data_root={root}',
+                f'test_dataloader.dataset.data_root={root}',
+                f'test_dataloader.dataset.ann_file={ann}',
+                f'val_evaluator.ann_file={ann}', f'test_evaluator.ann_file={ann}']
+
+    def checkpoint(self, variant: str) -> str:
+        path = osp.join(self.out, variant, 'last_checkpoint')
+        return open(path).read().strip() if osp.exists(path) else ''
+
+    def train(self, variant: str, threads: int) -> None:
+        if self.checkpoint(variant):
+            self.skipped.append(f'train_{variant}')
+            return
+        no_val = ['val_cfg=None', 'val_dataloader=None', 'val_evaluator=None']
+        if variant == 'base':
+            cfg, opts = BASE_CFG, []
+        else:
+            cfg, opts = SSGA_CFG, VARIANTS[variant][1] + [f'load_from={self.checkpoint("base")}']
+        self.run(f'train_{variant}', [self.py, 'tools/train.py', cfg, '--work-dir',
+                                      osp.join(self.out, variant), '--cfg-options',
+                                      *self.data_options(), *no_val, *opts], threads)
+
+    def test(self, run: str, variant: str, options: list, val: str, threads: int) -> None:
+        work = osp.join(self.out, 'test', run)
+        if osp.exists(osp.join(work, 'test.leaderboard.json')):
+            self.skipped.append(f'test_{run}')
+            return
+        cfg = BASE_CFG if variant == 'base' else SSGA_CFG
+        opts = [] if variant == 'base' else VARIANTS[variant][1]
+        self.run(f'test_{run}', [self.py, 'tools/test.py', cfg, self.checkpoint(variant),
+                                 '--work-dir', work, '--cfg-options', *self.data_options(val),
+                                 *opts, *options, f'test_evaluator.outfile_prefix={work}/test'],
+                 threads)
+
+    # ------------------------------------------------------------ the study
+    def prepare_data(self) -> None:
+        if not osp.exists(f'{self.data}/annotations/toy_vid_val.json'):
+            self.run('make_toy_vid', [self.py, 'tools/dataset_converters/make_toy_vid.py',
+                                      self.data], 2)
+        single = f'{self.data}/annotations/toy_vid_single.json'
+        if not osp.exists(single):
+            write_single_frame_videos(f'{self.data}/annotations/toy_vid_val.json', single)
+
+    def main(self) -> None:
+        start = time.time()
+        self.prepare_data()
+        self.train('base', threads=2)
+        by_variant = {}
+        for run in evaluations():
+            by_variant.setdefault(run[1], []).append(run)
+
+        def variant_job(variant):
+            if variant != 'base':
+                self.train(variant, threads=1)
+            for run in by_variant[variant]:
+                self.test(*run, threads=1)
+
+        # the longest trainings first, so that the two workers finish together
+        order = ['ssga8', 'ssga4', 'matched', 'random', 'asc', 'ssga3', 'ssga2', 'ssga1', 'base']
+        with ThreadPoolExecutor(self.jobs) as pool:
+            for future in [pool.submit(variant_job, v) for v in order]:
+                future.result()
+        bench = osp.join(self.out, 'benchmark.json')
+        if not osp.exists(bench):
+            self.run('benchmark', [self.py, 'tools/analysis_tools/benchmark.py', SSGA_CFG,
+                                   self.checkpoint('ssga4'), '--num-frames', '200',
+                                   '--deltas', '1.0', *map(str, DELTAS), '--out-json', bench,
+                                   '--cfg-options', *self.data_options()], threads=1)
+        minutes = (time.time() - start) / 60
+        self.say(f'study finished in {minutes:.1f} min')
+        with open(osp.join(self.out, 'study.json'), 'w') as f:
+            json.dump(dict(device=f'{platform_name()} (CPU, {os.cpu_count()} cores)',
+                           minutes=minutes, skipped_steps=self.skipped, command=' '.join(['python'] + sys.argv),
+                           ssga_config=SSGA_CFG, base_config=BASE_CFG,
+                           variants={k: dict(zip(('what', 'cfg_options'), v))
+                                     for k, v in VARIANTS.items()},
+                           seconds_per_step=self.timings), f, indent=1)
+        self.run('report', [self.py, 'tools/analysis_tools/toy_vid_report.py', self.out], 1)
+        print(open(osp.join(self.out, 'report.md')).read())
+
+
+def write_single_frame_videos(src: str, dst: str) -> None:
+    """The val set with every frame its own one-frame video: the model sees no past frame
+    (its stages get copies of the current frame), which isolates what the neighbours add."""
+    with open(src) as f:
+        data = json.load(f)
+    data['videos'] = [dict(id=img['id'], name=f'single_{img["id"]}') for img in data['images']]
+    for img in data['images']:
+        img['video_id'], img['frame_id'] = img['id'], 0
+    with open(dst, 'w') as f:
+        json.dump(data, f)
+
+
+def platform_name() -> str:
+    try:
+        with open('/proc/cpuinfo') as f:
+            for line in f:
+                if line.startswith('model name'):
+                    return line.split(':', 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def parse_args(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('--work-dir', default='work_dirs/toy_study')
+    parser.add_argument('--data', default='data/toy_vid', help='ToyVID root (generated if '
+                        'missing)')
+    parser.add_argument('--jobs', type=int, default=2, help='runs at a time (1 thread each)')
+    args = parser.parse_args(argv)
+    if args.jobs < 1:
+        parser.error('--jobs must be >= 1')
+    return args
+
+
+if __name__ == '__main__':
+    Study(parse_args()).main()
