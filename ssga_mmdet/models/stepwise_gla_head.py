@@ -2,14 +2,15 @@
 objects with the i-th past frame, and at test time stops once two consecutive stages agree.
 
 What "agree" compares (``test_cfg.stop_on``). The paper takes the cosine similarity of the
-embeddings dE_i and dE_{i-1}. Measured on the ToyVID study's 4-stage Faster R-CNN model, that
-cosine is above 0.93 on every frame at every stage (a stage adds a residual to a 256-d
-non-negative FC feature), so delta = 0.9 always stops after stage 1 and gives back all of the
-gain on degraded frames (AP50 21.1 -> 14.1, base 14.0). The class distributions the stages
-predict do converge stage by stage (mean cosine with the previous stage's 0.80, 0.89, 0.95,
-0.97 over stages 1-4), so the default compares the predictions, class distributions and
-boxes: a frame stops once what it would report stops changing. ``stop_on='embeds'`` is the
-paper's criterion.
+embeddings dE_i and dE_{i-1}. On the ToyVID study's 4-stage Faster R-CNN model that cosine
+(score-weighted mean over a frame's objects) is above 0.93 on every frame at every stage: a
+stage adds a residual to a 256-d non-negative FC feature. So delta = 0.9 stops after stage 1
+(1.02 stages a frame on average) and gives back the gain on degraded frames (AP50 14.3 against
+20.2 with every stage). The class distributions the stages predict do converge stage by stage
+(mean cosine with the previous stage's 0.80, 0.89, 0.95, 0.97 over stages 1-4), so the
+default compares the predictions, class distributions and boxes: a frame stops once what it
+would report stops changing (there: 3.6 stages on average at delta 0.9, degraded AP50 20.2).
+``stop_on='embeds'`` is the paper's criterion.
 """
 from typing import List, Optional, Sequence
 
