@@ -100,7 +100,7 @@ def test_report_tables_and_plots(tmp_path):
     assert line.split(' | ')[5] == '+6.0'  # AP50 degraded column: 26.0 - 20.0
     assert '| 8 | 23.0 |' in text and '| 1 | 21.0 |' in text  # frames table, mAP
     assert '| 0.7 | 20.0 | 40.0 | 30.0 | 1.25 |' in text  # delta table: mAP, AP50, stages
-    assert '| 0.8 | 20.0 | 40.0 | 30.0 | 4.0 | 0.17 |' in text  # FPS (10 / 3) / base 20
+    assert '| 0.8 | 20.0 | 40.0 | 30.0 | 4.00 | 0.17 |' in text  # FPS (10 / 3) / base 20
     for png in ('main_ap50', 'frames', 'reconfig', 'order', 'delta'):
         assert (tmp_path / f'{png}.png').stat().st_size > 1000
 

@@ -50,11 +50,16 @@ def table(header, rows) -> str:
 
 
 def cell(value) -> str:
+    """Metrics (percent) with one decimal; ``two`` marks stage means and FPS ratios."""
     if value is None:
         return '-'
     if isinstance(value, float):
-        return f'{value:.2f}' if abs(value) < 10 and value != round(value, 1) else f'{value:.1f}'
+        return f'{value:.1f}'
     return str(value)
+
+
+def two(value: Optional[float]) -> Optional[str]:
+    return None if value is None else f'{value:.2f}'
 
 
 def main_comparison(runs: Runs, bench: Optional[dict]) -> tuple:
@@ -71,7 +76,7 @@ def main_comparison(runs: Runs, bench: Optional[dict]) -> tuple:
     rows = []
     for label, run in names:
         values = [runs.metric(run, k, s) for s in SUBSETS for k, _ in METRICS]
-        rows.append([label] + values + [runs.stages(run), fps_ratio.get(run)])
+        rows.append([label] + values + [two(runs.stages(run)), two(fps_ratio.get(run))])
     for label, run in names[1:]:
         diff = [b - a for a, b in zip(rows[0][1:-2], [r for r in rows if r[0] == label][0][1:-2])]
         rows.append([f'{label} - base'] + [f'{d:+.1f}' for d in diff] + ['', ''])
@@ -226,7 +231,7 @@ def write_report(study_dir: str) -> str:
                   [[label, runs.metric(f'{v}_all'),
                     runs.metric(f'{v}_all', 'bbox_mAP_50', 'degraded'), runs.metric(f'{v}_d0.9'),
                     runs.metric(f'{v}_d0.9', 'bbox_mAP_50', 'degraded'),
-                    runs.stages(f'{v}_d0.9')] for label, v in orders]),
+                    two(runs.stages(f'{v}_d0.9'))] for label, v in orders]),
             '', '![order](order.png)', '']
     plot_bars(osp.join(study_dir, 'order.png'),
               {'all stages': [runs.metric(f'{v}_all') for _, v in orders],
@@ -238,12 +243,12 @@ def write_report(study_dir: str) -> str:
     run_d = {d: 'ssga4_all' if d == 1.0 else f'ssga4_d{d}' for d in deltas}
     fps = {r['delta']: r['fps'] for r in bench['rows']} if bench else {}
     rows = [[d, runs.metric(run_d[d]), runs.metric(run_d[d], 'bbox_mAP_50'),
-             runs.metric(run_d[d], 'bbox_mAP_50', 'degraded'), runs.stages(run_d[d]),
-             fps[d] / bench['base_fps'] if d in fps else None] for d in deltas]
+             runs.metric(run_d[d], 'bbox_mAP_50', 'degraded'), two(runs.stages(run_d[d])),
+             two(fps[d] / bench['base_fps']) if d in fps else None] for d in deltas]
     rows.append(['0.9, paper\'s rule (embeds)', runs.metric('ssga4_d0.9_embeds'),
                  runs.metric('ssga4_d0.9_embeds', 'bbox_mAP_50'),
                  runs.metric('ssga4_d0.9_embeds', 'bbox_mAP_50', 'degraded'),
-                 runs.stages('ssga4_d0.9_embeds'), None])
+                 two(runs.stages('ssga4_d0.9_embeds')), None])
     out += ['## 5. Dynamic-stop threshold delta (the 4-stage model)', '',
             'The stop compares two consecutive stages\' predictions (class distributions and '
             'boxes, `stop_on=\'predictions\'`, the default); the last row compares their '
