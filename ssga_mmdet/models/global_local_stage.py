@@ -10,7 +10,7 @@ implementation the paper follows): the query keeps its own content. A bare Attn(
 only re-mixes the current frame's embeddings, so the neighbour's appearance (the sharp texture
 a blurred object lacks) would reach dE_i only through attention weights. Measured with the
 ToyVID configs (4 stages, every stage run): the bare form raised degraded-frame AP50 over the
-frozen base from 14.1 to 15.1, this block from 14.0 to 21.1.
+frozen base from 14.1 to 15.1 (make demo), this block from 14.0 to 20.2 (make study).
 
 The two residual branches and the box regressor end in zero-initialised layers, and the
 classifier is the base detector's last classifier plus a zero-initialised per-stage correction,
