@@ -18,7 +18,7 @@ test-all: env
 demo: env
 	bash tools/run_toy_demo.sh
 
-# The ToyVID study (base vs +SSGA and the paper's ablations; ~45 min on 2 cores):
+# The ToyVID study (base vs +SSGA and the paper's ablations; ~40 min on 2 cores):
 # writes work_dirs/toy_study/report.md
 study: env
 	$(PYTHON_BIN) tools/toy_vid_study.py

@@ -1,5 +1,5 @@
 """The ToyVID study: does SSGA beat its frozen base detector, and do the paper's ablations hold
-at small scale? One command, fixed seeds, about 45 minutes on 2 CPU cores:
+at small scale? One command, fixed seeds, about 40 minutes on 2 CPU cores:
 
     python tools/toy_vid_study.py [--work-dir work_dirs/toy_study] [--data data/toy_vid]
         [--jobs 2]            (or: make study)
@@ -10,8 +10,9 @@ at small scale? One command, fixed seeds, about 45 minutes on 2 CPU cores:
    ablations: 1, 2, 3, 4 and 8 stages (descending order, glimpse RoIs), ascending and random
    order, matched RoIs;
 4. scores each with ``tools/test.py`` on the ToyVID val videos (``VIDMetric``: all, degraded
-   and clean frames), the 4-stage model also at delta 0.9 / 0.8 / 0.7 / 0.5, with 1..3 stages,
-   and on the val frames cut into one-frame videos (no past frame at all);
+   and clean frames), the 4-stage model also at delta 0.9 / 0.8 / 0.7 / 0.5, at delta 0.9 with
+   the paper's stop rule (embeddings), with 1..3 stages, and on the val frames cut into
+   one-frame videos (no past frame at all);
 5. times base vs SSGA side by side with ``tools/analysis_tools/benchmark.py``;
 6. writes ``<work-dir>/report.md`` with its tables and PNG plots.
 

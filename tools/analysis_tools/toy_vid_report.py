@@ -66,19 +66,16 @@ def main_comparison(runs: Runs, bench: Optional[dict]) -> tuple:
     """Rows of base / +SSGA delta 0.9 / +SSGA all stages, and the difference rows."""
     names = [('base', 'base'), ('+SSGA delta 0.9', 'ssga4_d0.9'),
              ('+SSGA all 4 stages', 'ssga4_all')]
-    fps_ratio = {'base': 1.0}
-    if bench:
-        for row in bench['rows']:
-            fps_ratio[{1.0: 'ssga4_all', 0.9: 'ssga4_d0.9'}.get(row['delta'], '')] = \
-                row['fps'] / bench['base_fps']
+    ratio = {r['delta']: r['fps'] / bench['base_fps'] for r in bench['rows']} if bench else {}
+    fps_ratio = {'base': 1.0, 'ssga4_d0.9': ratio.get(0.9), 'ssga4_all': ratio.get(1.0)}
     header = ['model'] + [f'{m} {s}' for s in SUBSETS for _, m in METRICS] + [
         'mean stages', 'FPS / base FPS']
-    rows = []
-    for label, run in names:
-        values = [runs.metric(run, k, s) for s in SUBSETS for k, _ in METRICS]
-        rows.append([label] + values + [two(runs.stages(run)), two(fps_ratio.get(run))])
+    values = {run: [runs.metric(run, k, s) for s in SUBSETS for k, _ in METRICS]
+              for _, run in names}
+    rows = [[label] + values[run] + [two(runs.stages(run)), two(fps_ratio[run])]
+            for label, run in names]
     for label, run in names[1:]:
-        diff = [b - a for a, b in zip(rows[0][1:-2], [r for r in rows if r[0] == label][0][1:-2])]
+        diff = [b - a for a, b in zip(values['base'], values[run])]
         rows.append([f'{label} - base'] + [f'{d:+.1f}' for d in diff] + ['', ''])
     return header, rows
 
