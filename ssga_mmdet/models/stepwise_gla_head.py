@@ -46,7 +46,9 @@ class StepwiseGLAHead(BaseModule):
         alpha (float): weight of B_{i-1} in B_i = N_box(dE_i) + alpha * B_{i-1}.
         roi_source (str): 'glimpse' samples the enlarged current box; 'matched' samples the
             neighbour's own base box overlapping the current box best, falling back to the
-            glimpse where that IoU is below ``match_iou_thr``.
+            glimpse where that IoU is below ``match_iou_thr``. Glimpse is the default by
+            measurement: in the ToyVID study it reached degraded-frame AP50 20.2, matched 19.3
+            (base 14.0), and matched also computes every reference's base boxes in training.
         match_iou_thr (float): see ``roi_source``.
         ffn_ratio (int), dropout (float): of each stage (see ``GlobalLocalStage``).
         test_cfg (dict): ``delta`` (stop once stage i's and stage i-1's outputs agree more
