@@ -24,7 +24,6 @@ import argparse
 import json
 import os
 import os.path as osp
-import platform
 import subprocess
 import sys
 import time
@@ -187,8 +186,9 @@ class Study:
         minutes = (time.time() - start) / 60
         self.say(f'study finished in {minutes:.1f} min')
         with open(osp.join(self.out, 'study.json'), 'w') as f:
-            json.dump(dict(device=f'{platform_name()} (CPU, {os.cpu_count()} cores)',
-                           minutes=minutes, skipped_steps=self.skipped, command=' '.join(['python'] + sys.argv),
+            device = json.load(open(bench))['device']  # what the models ran on (GPU or CPU)
+            json.dump(dict(device=f'{device}; {os.cpu_count()} CPU cores', minutes=minutes,
+                           skipped_steps=self.skipped, command=' '.join(['python'] + sys.argv),
                            ssga_config=SSGA_CFG, base_config=BASE_CFG,
                            variants={k: dict(zip(('what', 'cfg_options'), v))
                                      for k, v in VARIANTS.items()},
@@ -207,17 +207,6 @@ def write_single_frame_videos(src: str, dst: str) -> None:
         img['video_id'], img['frame_id'] = img['id'], 0
     with open(dst, 'w') as f:
         json.dump(data, f)
-
-
-def platform_name() -> str:
-    try:
-        with open('/proc/cpuinfo') as f:
-            for line in f:
-                if line.startswith('model name'):
-                    return line.split(':', 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def parse_args(argv=None):

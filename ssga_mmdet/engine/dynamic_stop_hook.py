@@ -59,8 +59,8 @@ class DynamicStopHook(Hook):
             return
         runner.logger.info(
             f'SSGA {mode}: delta={model.ssga_head.delta} on {model.ssga_head.stop_on}, '
-            f'max_stages={model.ssga_head.test_stages}, mean stages used {mean:.3f} over {len(used)} '
-            f'frames, histogram {histogram}')
+            f'max_stages={model.ssga_head.test_stages}, mean stages used {mean:.3f} over '
+            f'{len(used)} frames, histogram {histogram}')
         with open(osp.join(runner.work_dir, f'stages_used_{mode}.json'), 'w') as f:
             json.dump(dict(delta=model.ssga_head.delta, stop_on=model.ssga_head.stop_on,
                            max_stages=model.ssga_head.test_stages,

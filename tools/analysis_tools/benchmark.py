@@ -12,8 +12,8 @@ reading, decoding, resizing and normalising are excluded. The first ``--warmup``
 every run are untimed. On GPU each frame ends with ``torch.cuda.synchronize``.
 
 - SSGA: ``model(inputs, data_samples, mode='predict')`` on each frame: the base detector,
-  the stages that run (stopping early once two stages agree more than delta), the memory update and rescaled
-  detections. One run per delta, memory reset before each.
+  the stages that run (stopping early once two stages agree more than delta), the memory
+  update and rescaled detections. One run per delta, memory reset before each.
 - Base: the detector wrapped inside the SSGA model, ``model.detector.predict`` on the same
   preprocessed frames as single-frame ``DetDataSample``s, i.e. the plain mmdet detector
   with the weights SSGA runs on (its own post-processing included, no memory, no stages).
