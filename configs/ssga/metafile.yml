@@ -42,6 +42,13 @@ Models:
     Training Data: ImageNet VID + DET
     Epochs: 7
   Weights: not released
+- Name: ssga_dino-3scale_r18-tiny_1xb4-300iter_toyvid
+  In Collection: SSGA-Net
+  Config: configs/ssga/ssga_dino-3scale_r18-tiny_1xb4-300iter_toyvid.py
+  Metadata:
+    Training Data: ToyVID
+    Iterations: 300
+  Weights: not released
 - Name: ssga_dino-4scale_r50_8xb1-7e_imagenetvid
   In Collection: SSGA-Net
   Config: configs/ssga/ssga_dino-4scale_r50_8xb1-7e_imagenetvid.py

@@ -1,0 +1,69 @@
+"""The ToyVID DETR-family configs (the DINO base detector and SSGA on it) build from their
+files and compute a finite training loss on a tiny batch, on CPU."""
+import os.path as osp
+
+import pytest
+import torch
+from mmdet.registry import MODELS
+from mmdet.structures import DetDataSample, TrackDataSample
+from mmengine.config import Config
+from mmengine.structures import InstanceData
+
+ROOT = osp.dirname(osp.dirname(osp.abspath(__file__)))
+BASE = osp.join(ROOT, 'configs/toy/dino-3scale_r18-tiny_1xb8-4e_toyvid.py')
+SSGA = osp.join(ROOT, 'configs/ssga/ssga_dino-3scale_r18-tiny_1xb4-300iter_toyvid.py')
+H = W = 64
+
+
+def frame_sample(frame_id, img_id=None):
+    sample = DetDataSample(metainfo=dict(
+        img_id=frame_id if img_id is None else img_id, frame_id=frame_id, video_id=1,
+        img_shape=(H, W), ori_shape=(H, W), pad_shape=(H, W), batch_input_shape=(H, W),
+        scale_factor=(1., 1.)))
+    sample.gt_instances = InstanceData(
+        bboxes=torch.tensor([[10., 12., 30., 40.], [35., 5., 60., 30.]]),
+        labels=torch.tensor([1, 3]))
+    return sample
+
+
+def build(path):
+    torch.manual_seed(0)
+    model = MODELS.build(Config.fromfile(path).model)
+    model.init_weights()  # as the Runner does
+    model.train()
+    return model
+
+
+def check(losses, expected):
+    assert expected <= set(losses), sorted(losses)
+    for name, value in losses.items():
+        if 'loss' in name:
+            assert torch.isfinite(value).all(), name
+    total = sum(v for k, v in losses.items() if 'loss' in k)
+    total.backward()
+    return total
+
+
+def test_toy_dino_trains_a_step():
+    model = build(BASE)
+    assert model.embed_dims == 128 and model.num_queries == 50
+    assert model.num_feature_levels == 3
+    losses = model(torch.randn(2, 3, H, W), [frame_sample(0), frame_sample(1)], mode='loss')
+    check(losses, {'loss_cls', 'loss_bbox', 'loss_iou', 'enc_loss_cls', 'dn_loss_cls',
+                   'd0.loss_cls'})
+
+
+@pytest.mark.parametrize('refs', [[1, 2, 3, 4], [5, 5, 5, 5]], ids=['past', 'padded'])
+def test_ssga_on_toy_dino_trains_a_step(refs):
+    model = build(SSGA)
+    assert model.ssga_head.num_stages == 4
+    key = 5
+    track = TrackDataSample()
+    track.video_data_samples = [frame_sample(key)] + [
+        frame_sample(f, img_id=key if f == key else f) for f in refs]
+    track.set_metainfo(dict(key_frames_inds=[0], ref_frames_inds=[1, 2, 3, 4]))
+    losses = model(torch.randn(1, 5, 3, H, W), [track], mode='loss')
+    check(losses, {f's{i}.{k}' for i in range(1, 5) for k in ('loss_cls', 'loss_bbox',
+                                                               'loss_iou')})
+    assert not any(k.startswith('base.') for k in losses)  # the base is frozen whole
+    assert all(p.grad is None for p in model.detector.parameters())
