@@ -157,12 +157,15 @@ def test_top_k_objects_predict_the_base_detector_on_those_proposals(name):
     assert_same_instances(result, base)
 
 
+@pytest.mark.parametrize('stage_targets', ['rois', 'stage_input'])
 @pytest.mark.parametrize('name', FAMILY)
-def test_stage_targets_are_aligned_with_the_objects(name):
-    """Logits and deltas equal to each object's own targets give ~zero loss and 100% acc."""
+def test_stage_targets_are_aligned_with_the_objects(name, stage_targets):
+    """Logits and deltas equal to each object's own targets give ~zero loss and 100% acc:
+    labels from the boxes ``stage_targets`` names, box targets encoded against B_{i-1}."""
     model = build(name)
     model.eval()
     adapter = model.adapter
+    adapter.stage_targets = stage_targets
     samples = [frame_sample(0), frame_sample(1)]
     with torch.no_grad():
         frame = adapter.objects(adapter.extract_feat(torch.randn(2, 3, H, W)),
@@ -170,10 +173,12 @@ def test_stage_targets_are_aligned_with_the_objects(name):
                                  GT_BOXES[:1] + torch.rand(7, 4)], [s.metainfo for s in samples])
     assert frame.state['valid'].sum(1).tolist() == [40, 7]  # the second image is padded
     prev = frame.boxes
+    labelled = frame.state['rois'] if stage_targets == 'rois' else prev
+    assert not torch.equal(labelled, prev) or stage_targets == 'stage_input'
     boxes = adapter.refine(prev, torch.zeros_like(prev), 1.0, frame)
     labels, deltas = [], []
-    for b, s in enumerate(samples):  # what the assigner gives every object of B_{i-1}
-        assigned = adapter._assigner.assign(InstanceData(priors=prev[b]), s.gt_instances)
+    for b, s in enumerate(samples):  # what the assigner gives every labelled object
+        assigned = adapter._assigner.assign(InstanceData(priors=labelled[b]), s.gt_instances)
         gt = s.gt_instances.bboxes[(assigned.gt_inds - 1).clamp(min=0)]
         labels.append(torch.where(assigned.gt_inds > 0, assigned.labels, 3))
         deltas.append(adapter.head.bbox_coder.encode(prev[b], gt))
@@ -213,6 +218,8 @@ def test_unsupported_settings_are_refused():
         model.adapter.extract_feat(torch.randn(1, 3, H, W)), [frame_sample(0)])
     with pytest.raises(ValueError, match='alpha'):
         model.adapter.refine(frame.boxes, torch.zeros_like(frame.boxes), 0.5, frame)
+    with pytest.raises(ValueError, match="stage_targets must be one of .*'proposals'"):
+        TwoStageAdapter(model.detector, stage_targets='proposals')
     head = MODELS.build(dict(type='ConvFCBBoxHead', num_shared_fcs=1, num_reg_fcs=1,
                              in_channels=8, fc_out_channels=16, roi_feat_size=2, num_classes=3))
     with pytest.raises(ValueError, match='shared-FC'):

@@ -19,8 +19,8 @@ reproduces the cascade's own scores. Faster R-CNN is the case S = 1.
 
 SSGA stages regress class-agnostic deltas on B_{i-1} with the head's own ``bbox_coder``
 (DeltaXYWHBBoxCoder with its target means/stds), clipped to the image; their loss is the bbox
-head's loss on targets from the detector's R-CNN assigner and sampler applied to B_{i-1}
-(Cascade R-CNN's per-stage training; the last cascade stage's train_cfg for Cascade).
+head's loss on targets from the detector's R-CNN assigner and sampler (the last cascade
+stage's train_cfg for Cascade), applied to the boxes ``stage_targets`` names.
 """
 import copy
 from typing import Dict, List, Optional, Tuple
@@ -28,7 +28,8 @@ from typing import Dict, List, Optional, Tuple
 import torch
 from mmdet.models.roi_heads import CascadeRoIHead
 from mmdet.models.roi_heads.bbox_heads import ConvFCBBoxHead
-from mmdet.models.task_modules.samplers import OHEMSampler, ScoreHLRSampler
+from mmdet.models.task_modules.samplers import (OHEMSampler, SamplingResult,
+                                                ScoreHLRSampler)
 from mmdet.models.utils import unpack_gt_instances
 from mmdet.registry import TASK_UTILS
 from mmdet.structures import DetDataSample
@@ -38,6 +39,8 @@ from torch import Tensor, nn
 
 from ..frame_objects import FrameObjects
 from .base import DetectorAdapter
+
+STAGE_TARGETS = ('rois', 'stage_input')
 
 
 class TwoStageAdapter(DetectorAdapter):
@@ -51,6 +54,15 @@ class TwoStageAdapter(DetectorAdapter):
             (``test_cfg.rpn.max_per_img <= K``) the prediction without stages equals the
             base detector's own ``predict``; otherwise it equals the base detector run on
             those K proposals.
+        stage_targets (str): which boxes the R-CNN assigner matches to the GT to label a
+            stage's objects. 'rois': the boxes the base head classified (the proposals for
+            Faster R-CNN), as the base classifier was trained, so a stage's scores keep the
+            base's meaning ("this proposal covers an object of class k") and an untrained
+            stage has the base's own loss; its box targets are still encoded against
+            B_{i-1}. 'stage_input': B_{i-1}, Cascade R-CNN's per-stage labels. A stage reads
+            dE_0, the feature of the proposal, not of B_{i-1} (only the neighbours are
+            sampled at B_{i-1}), so with 'stage_input' it must learn a new meaning of its
+            scores from features that do not cover the box it labels.
 
     ``FrameObjects.state`` holds, per frame batch:
         rois (B, N, 4): the boxes the last cascade stage's deltas apply to (the proposals
@@ -60,8 +72,13 @@ class TwoStageAdapter(DetectorAdapter):
             repeat their last one); img_shapes: (h, w) per image, to clip boxes.
     """
 
-    def __init__(self, detector: nn.Module, num_objects: int = 300):
+    def __init__(self, detector: nn.Module, num_objects: int = 300,
+                 stage_targets: str = 'rois'):
         super().__init__(detector)
+        if stage_targets not in STAGE_TARGETS:
+            raise ValueError(f'stage_targets must be one of {STAGE_TARGETS}, '
+                             f'got {stage_targets!r}')
+        self.stage_targets = stage_targets
         if not getattr(detector, 'with_rpn', False):
             raise ValueError(f'{type(detector).__name__} has no rpn_head: TwoStageAdapter takes '
                              f'its objects from the RPN (precomputed proposals unsupported)')
@@ -237,7 +254,7 @@ class TwoStageAdapter(DetectorAdapter):
     def stage_loss(self, stage: dict, frame: FrameObjects,
                    data_samples: List[DetDataSample]) -> Dict[str, Tensor]:
         """The bbox head's loss (loss_cls, acc, loss_bbox) on the objects the R-CNN sampler
-        draws after assigning GT to the stage's input boxes B_{i-1}; regression targets are
+        draws after assigning GT to the ``stage_targets`` boxes; regression targets are
         encoded against B_{i-1}, the boxes the stage's deltas apply to. Class-specific heads
         get the class-agnostic deltas repeated for every class (the loss reads the GT
         class's copy)."""
@@ -246,16 +263,20 @@ class TwoStageAdapter(DetectorAdapter):
                              'assigner and sampler')
         head = self.head
         logits, deltas, prev = stage['logits'], stage['deltas'], stage['prev_boxes']
+        labelled = frame.state['rois'] if self.stage_targets == 'rois' else prev
         gts, gts_ignore, _ = unpack_gt_instances(data_samples)
         n = prev.shape[1]
         sampling_results, picked = [], []
         for b in range(len(data_samples)):
             idx = frame.state['valid'][b].nonzero()[:, 0]
-            priors = InstanceData(priors=prev[b, idx])
-            assigned = self._assigner.assign(priors, gts[b], gts_ignore[b])
-            result = self._sampler.sample(assigned, priors, gts[b])
-            sampling_results.append(result)
-            picked.append(b * n + idx[torch.cat([result.pos_inds, result.neg_inds])])
+            assigned = self._assigner.assign(InstanceData(priors=labelled[b, idx]), gts[b],
+                                             gts_ignore[b])
+            drawn = self._sampler.sample(assigned, InstanceData(priors=labelled[b, idx]), gts[b])
+            # the same draw, its targets encoded against B_{i-1}
+            sampling_results.append(SamplingResult(
+                drawn.pos_inds, drawn.neg_inds, prev[b, idx], gts[b].bboxes, assigned,
+                prev.new_zeros(len(idx), dtype=torch.uint8)))
+            picked.append(b * n + idx[torch.cat([drawn.pos_inds, drawn.neg_inds])])
         picked = torch.cat(picked)
         targets = head.get_targets(sampling_results, self._rcnn_train_cfg)
         bbox_pred = deltas.flatten(0, 1)[picked]
