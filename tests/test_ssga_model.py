@@ -224,6 +224,10 @@ def test_unknown_head_options_fail_clearly():
         build(num_stages=3, glimpse_scales=(2.0, 1.0))
     with pytest.raises(ValueError, match='roi_source'):
         build(roi_source='nearest')
+    with pytest.raises(ValueError, match='local_features must be one of'):
+        build(local_features='base')
+    with pytest.raises(ValueError, match="DeformableDETR has none"):  # no box head to embed
+        build(local_features='base_head')
 
 
 def test_matched_roi_source_trains_and_predicts():

@@ -114,9 +114,10 @@ def test_wholly_frozen_detector_trains_only_the_head():
     assert with_grad and all(n.startswith('ssga_head.') for n in with_grad)
 
 
+@pytest.mark.parametrize('local_features', ['roi_conv', 'base_head'])
 @pytest.mark.parametrize('name', FAMILY)
-def test_untrained_model_predicts_what_the_base_detector_predicts(name):
-    model = build(name)
+def test_untrained_model_predicts_what_the_base_detector_predicts(name, local_features):
+    model = build(name, local_features=local_features)
     model.eval()
     image = torch.randn(1, 3, H, W)
     assert model.detector.test_cfg.rpn.max_per_img <= model.adapter.num_objects  # no top-K
@@ -138,6 +139,22 @@ def test_untrained_model_predicts_what_the_base_detector_predicts(name):
             result = model.adapter.predict(outputs[-1]['logits'], outputs[-1]['boxes'],
                                            outputs[-1]['deltas'], frame, [frame_sample(0)])[0]
             assert_same_instances(result, base, exact=False)
+
+
+@pytest.mark.parametrize('name', FAMILY)
+def test_base_head_local_features_are_the_base_embedding_of_the_neighbour_rois(name):
+    """local_features='base_head': the neighbour RoIs are embedded exactly as the base embeds
+    its own objects (dE_0 of the frame's rois), and the stage's gradients stop there."""
+    model = build(name, num_stages=1, local_features='base_head')
+    adapter = model.adapter
+    with torch.no_grad():
+        feats = adapter.extract_feat(torch.randn(1, 3, H, W))
+        frame, _ = adapter.frame_objects(feats, [frame_sample(0)])
+        rois = torch.cat([frame.state['rois'].new_zeros(frame.state['rois'].shape[1], 1),
+                          frame.state['rois'][0]], 1)
+        embedded = adapter.embed_rois(adapter.roi_features(feats, rois))
+    torch.testing.assert_close(embedded, frame.embeds[0])
+    assert model.ssga_head.stages[0].local_proj[0].in_features == adapter.embed_dims
 
 
 @pytest.mark.parametrize('name', FAMILY)

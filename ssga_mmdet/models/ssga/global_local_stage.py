@@ -27,6 +27,7 @@ from torch.profiler import record_function
 LOCAL, GLOBAL, ATTENTION, SIGMA, HEADS = (
     'ssga/local_projection', 'ssga/global_projection', 'ssga/attention', 'ssga/combine_sigma',
     'ssga/cls_reg')
+LOCAL_FEATURES = ('roi_conv', 'base_head')
 
 
 class RoIProjection(nn.Conv2d):
@@ -62,6 +63,12 @@ class GlobalLocalStage(nn.Module):
         cls_out_channels (int): outputs of the stage classifier (the base head's convention).
         ffn_ratio (int): hidden width of sigma as a multiple of H.
         dropout (float): dropout in M and sigma.
+        local_features (str): what L_i is made from. 'roi_conv': the RoI feature
+            (B*N, C, S, S) shrunk by an S x S grouped convolution (REGO's); 'base_head': the
+            (B*N, D) embedding the base detector's own frozen box head gives that RoI, then
+            a linear layer, so the neighbour's object reaches the stage in the space the
+            base classifier reads instead of through new weights learnt on the finetune
+            videos alone.
         sigma_in_hidden (bool): run sigma on M's output in the hidden width H, before G
             brings it back to D (dE_i = dE_{i-1} + G(sigma(M))), instead of on the combined
             D-wide embedding (dE_i = sigma(G(M, dE_{i-1}))). With D = H both cost the same;
@@ -72,11 +79,19 @@ class GlobalLocalStage(nn.Module):
 
     def __init__(self, embed_dims: int, hidden_dims: int, feat_channels: int, roi_size: int,
                  num_heads: int, cls_out_channels: int, ffn_ratio: int = 4,
-                 dropout: float = 0.0, sigma_in_hidden: bool = False):
+                 dropout: float = 0.0, sigma_in_hidden: bool = False,
+                 local_features: str = 'roi_conv'):
         super().__init__()
-        self.local_proj = nn.Sequential(  # R's output (B*N, C, S, S) -> (B*N, H)
-            RoIProjection(feat_channels, hidden_dims, roi_size, groups=num_heads),
-            nn.Flatten(1), nn.LayerNorm(hidden_dims))
+        if local_features not in LOCAL_FEATURES:
+            raise ValueError(f'local_features must be one of {LOCAL_FEATURES}, '
+                             f'got {local_features!r}')
+        if local_features == 'roi_conv':  # R's output (B*N, C, S, S) -> (B*N, H)
+            self.local_proj = nn.Sequential(
+                RoIProjection(feat_channels, hidden_dims, roi_size, groups=num_heads),
+                nn.Flatten(1), nn.LayerNorm(hidden_dims))
+        else:  # the base head's embedding of R's output (B*N, D) -> (B*N, H)
+            self.local_proj = nn.Sequential(nn.Linear(embed_dims, hidden_dims),
+                                            nn.LayerNorm(hidden_dims))
         self.global_proj = nn.Sequential(  # P: (B, N, D) -> (B, N, H)
             nn.LayerNorm(embed_dims), nn.Linear(embed_dims, hidden_dims), nn.ReLU(inplace=True),
             nn.Linear(hidden_dims, hidden_dims))
@@ -100,7 +115,8 @@ class GlobalLocalStage(nn.Module):
 
     def forward(self, embeds: Tensor, roi_feats: Tensor, base_classifier: nn.Module,
                 padding: Optional[Tensor] = None):
-        """embeds: (B, N, D) dE_{i-1}; roi_feats: (B*N, C, S, S) from the neighbour frame;
+        """embeds: (B, N, D) dE_{i-1}; roi_feats: (B*N, C, S, S) from the neighbour frame
+        ((B*N, D) base-head embeddings with local_features='base_head');
         base_classifier: the base detector's last classification layer (D -> K);
         padding: (B, N) True for objects that only pad a batch (two-stage frames with fewer
         proposals): they are left out of the keys every object attends to, so they change

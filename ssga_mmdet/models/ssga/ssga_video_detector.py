@@ -52,6 +52,10 @@ class SSGAVideoDetector(BaseVideoDetector):
         head.setdefault('embed_dims', self.adapter.embed_dims)
         head.setdefault('cls_out_channels', self.adapter.cls_out_channels)
         self.ssga_head = MODELS.build(head)
+        if self.ssga_head.local_features == 'base_head' and not self.adapter.embeds_rois:
+            raise ValueError(f'ssga_head.local_features=\'base_head\' embeds the neighbour RoIs '
+                             f'with the base detector\'s box head; '
+                             f'{type(self.detector).__name__} has none (use \'roi_conv\')')
 
     # ---------------------------------------------------------------- training
     def loss(self, inputs: Tensor, data_samples: List[TrackDataSample]) -> Dict[str, Tensor]:

@@ -58,8 +58,11 @@ class StepwiseGLAHead(BaseModule):
             matched also computes every reference's base boxes in training. Either box is
             clipped to the image (as REGO clips its glimpses).
         match_iou_thr (float): see ``roi_source``.
-        ffn_ratio (int), dropout (float), sigma_in_hidden (bool): of each stage (see
-            ``GlobalLocalStage``).
+        ffn_ratio (int), dropout (float), sigma_in_hidden (bool), local_features (str): of
+            each stage (see ``GlobalLocalStage``); with local_features='base_head' the
+            RoI features are embedded by the adapter's ``embed_rois`` (the base's frozen box
+            head), so ``roi_extractor`` must give what that head reads (its channels and
+            output size).
         roi_align (str): how the RoI features are computed, same numbers either way:
             'gather' (``GatherRoIAlign``: one weighted gather over the channel-last pixels
             of all levels, which ``remember`` stores once per frame) or 'mmcv' (the
@@ -90,6 +93,7 @@ class StepwiseGLAHead(BaseModule):
                  ffn_ratio: int = 4,
                  dropout: float = 0.0,
                  sigma_in_hidden: bool = False,
+                 local_features: str = 'roi_conv',
                  roi_align: str = 'gather',
                  test_cfg: dict = dict(delta=0.9, stop_on='predictions', max_stages=None),
                  init_cfg=None):
@@ -117,8 +121,10 @@ class StepwiseGLAHead(BaseModule):
         self.stages = nn.ModuleList(
             GlobalLocalStage(embed_dims, hidden_dims or embed_dims,
                              self.roi_extractor.out_channels, roi_size[0], num_heads,
-                             cls_out_channels, ffn_ratio, dropout, sigma_in_hidden)
+                             cls_out_channels, ffn_ratio, dropout, sigma_in_hidden,
+                             local_features)
             for _ in range(num_stages))
+        self.local_features = local_features
         self.roi_align = roi_align
         self.gather_roi_align = (GatherRoIAlign(self.roi_extractor) if roi_align == 'gather'
                                  else None)
@@ -207,6 +213,9 @@ class StepwiseGLAHead(BaseModule):
                     with record_function(ROI_EXTRACTION):
                         rois = self.neighbour_rois(i, boxes_xyxy, neighbour, img_wh)
                         roi_feats = self.extract_rois(neighbour.feats, rois)
+                        if self.local_features == 'base_head':
+                            with torch.no_grad():  # frozen, and its input needs no grad
+                                roi_feats = adapter.embed_rois(roi_feats)
                     new_embeds, new_logits, deltas = self.stages[i](
                         embeds, roi_feats, adapter.base_classifier, padding)
                     with record_function(BOX_CONVERSION):

@@ -45,6 +45,14 @@ class DetectorAdapter(metaclass=ABCMeta):
     def base_classifier(self) -> nn.Linear:
         """The last classification layer, which each stage's classifier starts from."""
 
+    # whether ``embed_rois`` exists: the base detector embeds RoI features with a box head
+    embeds_rois = False
+
+    def embed_rois(self, roi_feats: Tensor) -> Tensor:
+        """(M, C, S, S) RoI features -> (M, D) object embeddings by the base detector's own
+        box head, for families that have one (``StepwiseGLAHead(local_features='base_head')``)."""
+        raise NotImplementedError(f'{type(self).__name__} has no box head that embeds RoIs')
+
     @abstractmethod
     def to_xyxy(self, boxes: Tensor, frame: FrameObjects) -> Tensor:
         """(B, N, 4) boxes in the adapter's parametrisation -> absolute input-pixel x1y1x2y2."""

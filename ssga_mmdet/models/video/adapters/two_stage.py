@@ -217,6 +217,15 @@ class TwoStageAdapter(DetectorAdapter):
         """(R, 5) rois -> (R, C, S, S), the RoI features the (last) bbox head reads."""
         return self._roi_feats(len(self._stages) - 1, feats, rois)
 
+    embeds_rois = True
+
+    def embed_rois(self, roi_feats: Tensor) -> Tensor:
+        """(M, C, S, S) -> (M, D): the (last) bbox head's shared part, as it embeds dE_0."""
+        roi_head = self.detector.roi_head
+        if roi_head.with_shared_head:
+            roi_feats = roi_head.shared_head(roi_feats)
+        return shared_fc_features(self.head, roi_feats)
+
     def _roi_feats(self, stage: int, feats: Tuple[Tensor, ...], rois: Tensor) -> Tensor:
         extractor = self._stages[stage][0]
         x = extractor(feats[:extractor.num_inputs], rois)
