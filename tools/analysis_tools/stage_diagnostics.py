@@ -1,0 +1,371 @@
+"""Where does an SSGA stage's change come from: the class split of the foreground, or the
+objectness (how much background objects score)? And does it generalize (run it on the
+train split too and compare)?
+
+    python tools/analysis_tools/stage_diagnostics.py CONFIG CHECKPOINT [--data-root DIR]
+        [--ann-file FILE] [--max-videos N] [--out FILE.json] [--cfg-options k=v ...]
+
+The model runs online on CPU over the videos of ``test_dataloader`` (frame by frame in video
+order, memory reset per video, as ``SSGAVideoDetector.detect_frame`` does) but with
+``delta=None``, so every stage runs on every frame. For the base (C_0, B_0) and each stage
+i (its logits, boxes B_i) it keeps the class probabilities (``adapter.class_probs``:
+softmax with background last for two-stage heads, sigmoid for DETR-family ones) of the
+frame's objects. Objects are labelled once, by their base box B_0 against the GT of the
+annotation json: foreground (IoU >= 0.5 with a GT box, its class) or background (IoU < 0.3
+with every GT); so every stage is judged on the same objects. Per stage, split into
+all / degraded / clean frames (the json's boolean ``degraded`` per image):
+
+- acc, p_gt: class accuracy (argmax over the foreground classes == GT class) and mean
+  probability of the GT class over the foreground objects: the class split;
+- bg_max: mean largest foreground probability over the background objects: objectness;
+- AP50*: a diagnostic detection AP at IoU 0.5 from those probabilities (per class: scores >
+  0.05, NMS at IoU 0.5 on that stage's boxes, greedy matching highest score first, AP =
+  sum of the precision at each TP / #GT, mean over classes with GT). It is not COCO's
+  interpolated AP (nor VIDMetric's): compare it between stages, not with reported numbers.
+
+``--ann-file`` (absolute, or relative to the working directory or to ``--data-root``) and
+``--data-root`` override ``test_dataloader.dataset``; ``--max-videos N`` keeps N videos spread
+evenly over the split (for the train split).
+"""
+import argparse
+import json
+import os
+import os.path as osp
+import random
+from typing import Dict, Iterable, List, Optional, Sequence, Tuple
+
+import numpy as np
+import torch
+from mmengine.config import Config, DictAction
+from mmengine.logging import print_log
+from mmengine.registry import init_default_scope
+from mmengine.utils import ProgressBar
+
+FG_IOU, BG_IOU = 0.5, 0.3
+SCORE_THR, NMS_IOU, MATCH_IOU = 0.05, 0.5, 0.5
+AP_NOTE = ('AP50* is a diagnostic: per class scores > 0.05, NMS 0.5, greedy matching at IoU '
+           '0.5, AP = sum(precision at TPs) / #GT, mean over classes with GT; not COCO\'s '
+           'interpolated AP: compare stages with each other only')
+
+
+# ---------------------------------------------------------------------------- recording
+def stage_names(num_stages: int) -> List[str]:
+    return ['base'] + [f's{i + 1}' for i in range(num_stages)]
+
+
+@torch.no_grad()
+def record_frame(model, image: torch.Tensor, data_sample, num_classes: int) -> dict:
+    """One frame (1, 3, H, W preprocessed) through the base and every stage, with the
+    model's memory of the previous frames, as ``SSGAVideoDetector.detect_frame`` but with
+    ``delta=None``; the frame is then pushed to the memory. Returns ``img_id`` and, per
+    stage (base first), ``probs`` (N, num_classes) foreground class probabilities and
+    ``boxes`` (N, 4) x1y1x2y2 in original-image pixels (``scale_factor`` undone), of the
+    frame's valid objects."""
+    head, adapter, memory = model.ssga_head, model.adapter, model.memory
+    meta = data_sample.metainfo
+    video_id, frame_id = meta.get('video_id'), int(meta['frame_id'])
+    memory.start_frame(video_id, frame_id)  # resets at a video boundary
+    frame, _ = adapter.frame_objects(adapter.extract_feat(image), [data_sample])
+    current = head.remember(frame.feats, frame.boxes_xyxy, frame_id)
+    rng = (random.Random(f'{video_id}/{frame_id}') if model.stage_order == 'random' else None)
+    neighbours = memory.neighbours(current, frame_id, head.test_stages, model.stage_order, rng)
+    outputs = head(frame, neighbours, adapter)  # delta=None: every stage runs
+    memory.push(current, frame_id)
+
+    valid = frame.state.get('valid')
+    keep = valid[0] if valid is not None else slice(None)
+    scale = np.asarray(meta.get('scale_factor', (1.0, 1.0)), dtype=np.float64)
+    scale = np.tile(scale[:2], 2)  # (w, h) -> (w, h, w, h)
+    stages = [(frame.logits, frame.boxes_xyxy)] + [
+        (out['logits'], adapter.to_xyxy(out['boxes'], frame)) for out in outputs]
+    probs, boxes = [], []
+    for logits, xyxy in stages:
+        p = adapter.class_probs(logits)[0][keep][:, :num_classes]
+        probs.append(p.float().cpu().numpy())
+        boxes.append(xyxy[0][keep].float().cpu().numpy() / scale)
+    return dict(img_id=meta.get('img_id'), video_id=video_id, frame_id=frame_id,
+                probs=probs, boxes=boxes)
+
+
+def record_video(model, frames: Iterable[Tuple[torch.Tensor, object]],
+                 num_classes: int) -> List[dict]:
+    """``record_frame`` over one video's (image, data_sample) pairs in frame order, starting
+    from an empty memory."""
+    model.memory.reset()
+    return [record_frame(model, image, sample, num_classes) for image, sample in frames]
+
+
+# ---------------------------------------------------------------------------- ground truth
+def load_gts(ann_file: str) -> Tuple[Dict[int, dict], List[str], bool]:
+    """img_id -> dict(boxes (G, 4) x1y1x2y2, labels (G,), degraded (bool or None)) from a
+    COCO-VID json (category ids -> class indices in sorted id order; crowd boxes dropped);
+    also the class names and whether every image carries a boolean ``degraded``."""
+    with open(ann_file) as f:
+        data = json.load(f)
+    cats = sorted(data['categories'], key=lambda c: c['id'])
+    label = {c['id']: i for i, c in enumerate(cats)}
+    gts = {}
+    has_degraded = True
+    for img in data['images']:
+        deg = img.get('degraded')
+        if not isinstance(deg, bool):
+            has_degraded = False
+        gts[img['id']] = dict(boxes=[], labels=[], degraded=deg)
+    for ann in data['annotations']:
+        if ann.get('iscrowd', 0) or ann['image_id'] not in gts:
+            continue
+        x, y, w, h = ann['bbox']
+        gts[ann['image_id']]['boxes'].append([x, y, x + w, y + h])
+        gts[ann['image_id']]['labels'].append(label[ann['category_id']])
+    for gt in gts.values():
+        gt['boxes'] = np.asarray(gt['boxes'], dtype=np.float64).reshape(-1, 4)
+        gt['labels'] = np.asarray(gt['labels'], dtype=np.int64)
+    return gts, [c['name'] for c in cats], has_degraded
+
+
+# ---------------------------------------------------------------------------- metrics
+def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, 4) x (M, 4) x1y1x2y2 -> (N, M) IoU (mmdet's convention, no +1)."""
+    a, b = np.asarray(a, np.float64).reshape(-1, 4), np.asarray(b, np.float64).reshape(-1, 4)
+    lt = np.maximum(a[:, None, :2], b[None, :, :2])
+    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
+    inter = np.clip(rb - lt, 0, None).prod(-1)
+    area_a = np.clip(a[:, 2:] - a[:, :2], 0, None).prod(-1)
+    area_b = np.clip(b[:, 2:] - b[:, :2], 0, None).prod(-1)
+    union = area_a[:, None] + area_b[None] - inter
+    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
+
+
+def nms_keep(boxes: np.ndarray, scores: np.ndarray, iou_thr: float = NMS_IOU) -> np.ndarray:
+    """Indices kept by mmcv.ops.nms, highest score first."""
+    if len(boxes) == 0:
+        return np.zeros(0, dtype=np.int64)
+    from mmcv.ops import nms
+    _, keep = nms(torch.as_tensor(boxes, dtype=torch.float32),
+                  torch.as_tensor(scores, dtype=torch.float32), iou_thr)
+    return keep.numpy()
+
+
+def average_precision(dets: Sequence[Tuple[float, object, np.ndarray]],
+                      gt_boxes: Dict[object, np.ndarray],
+                      iou_thr: float = MATCH_IOU) -> Optional[float]:
+    """Diagnostic AP of one class: ``dets`` (score, frame key, box), ``gt_boxes`` frame key ->
+    (G, 4). Highest score first, a detection is a TP when the unmatched GT of its frame it
+    overlaps most has IoU >= ``iou_thr`` (that GT is then matched); AP = sum of the precision
+    at each TP / #GT. None without GT."""
+    num_gt = sum(len(b) for b in gt_boxes.values())
+    if num_gt == 0:
+        return None
+    matched = {k: np.zeros(len(b), dtype=bool) for k, b in gt_boxes.items()}
+    order = sorted(range(len(dets)), key=lambda i: -dets[i][0])
+    tp = ap = 0.0
+    for rank, i in enumerate(order, 1):
+        _, key, box = dets[i]
+        gts = gt_boxes.get(key)
+        if gts is None or not len(gts):
+            continue
+        iou = box_iou(box[None], gts)[0]
+        iou[matched[key]] = -1
+        j = int(iou.argmax())
+        if iou[j] >= iou_thr:
+            matched[key][j] = True
+            tp += 1
+            ap += tp / rank
+    return ap / num_gt
+
+
+def summarize(records: Sequence[dict], gts: Dict[object, dict], num_classes: int,
+              split_names: Sequence[str] = ('all', 'degraded', 'clean')) -> dict:
+    """records (``record_frame``'s, all with the same number of stages), gts (``load_gts``)
+    -> {split: {stage: metrics}}; a split is left out when it has no frame, degraded/clean
+    when ``degraded`` is unknown."""
+    if not records:
+        raise ValueError('no frames recorded')
+    names = stage_names(len(records[0]['probs']) - 1)
+    splits = {}
+    for split in split_names:
+        if split == 'all':
+            picked = list(records)
+        else:
+            want = split == 'degraded'
+            picked = [r for r in records if gts[r['img_id']]['degraded'] is want]
+        if picked:
+            splits[split] = {name: _stage_metrics(picked, gts, s, num_classes)
+                             for s, name in enumerate(names)}
+    return splits
+
+
+def _stage_metrics(records: Sequence[dict], gts: Dict[object, dict], stage: int,
+                   num_classes: int) -> dict:
+    correct, p_gt, bg_max = [], [], []
+    dets = [[] for _ in range(num_classes)]
+    for r in records:
+        gt = gts[r['img_id']]
+        base_boxes, probs, boxes = r['boxes'][0], r['probs'][stage], r['boxes'][stage]
+        if len(base_boxes):
+            iou = box_iou(base_boxes, gt['boxes'])
+            best = iou.max(1) if iou.shape[1] else np.zeros(len(base_boxes))
+            fg = best >= FG_IOU
+            bg = best < BG_IOU
+            if fg.any():
+                labels = gt['labels'][iou[fg].argmax(1)]
+                correct.extend(probs[fg].argmax(1) == labels)
+                p_gt.extend(probs[fg][np.arange(len(labels)), labels])
+            if bg.any():
+                bg_max.extend(probs[bg].max(1))
+        for c in range(num_classes):
+            scores = probs[:, c]
+            idx = np.nonzero(scores > SCORE_THR)[0]
+            keep = idx[nms_keep(boxes[idx], scores[idx])]
+            dets[c].extend((float(scores[k]), r['img_id'], boxes[k]) for k in keep)
+    aps = []
+    for c in range(num_classes):
+        gt_c = {r['img_id']: gts[r['img_id']]['boxes'][gts[r['img_id']]['labels'] == c]
+                for r in records}
+        aps.append(average_precision(dets[c], gt_c))
+    valid_aps = [a for a in aps if a is not None]
+    mean = lambda x: float(np.mean(x)) if len(x) else float('nan')  # noqa: E731
+    return dict(acc=mean(np.asarray(correct, dtype=np.float64)), p_gt=mean(p_gt),
+                num_fg=len(correct), bg_max=mean(bg_max), num_bg=len(bg_max),
+                ap50=mean(valid_aps), ap50_per_class=aps, num_frames=len(records))
+
+
+def format_table(summary: dict) -> str:
+    lines = []
+    for split, stages in summary.items():
+        first = next(iter(stages.values()))
+        lines.append(f'[{split}] {first["num_frames"]} frames, {first["num_fg"]} fg objects '
+                     f'(B_0 IoU >= {FG_IOU}), {first["num_bg"]} bg objects (IoU < {BG_IOU})')
+        lines.append(f'  {"stage":<6}{"acc":>8}{"p_gt":>8}{"bg_max":>8}{"AP50*":>8}')
+        for name, m in stages.items():
+            lines.append(f'  {name:<6}{100 * m["acc"]:>8.2f}{m["p_gt"]:>8.4f}'
+                         f'{m["bg_max"]:>8.4f}{100 * m["ap50"]:>8.2f}')
+    lines.append('acc: % of fg objects whose argmax foreground class is the GT class; p_gt: '
+                 'mean GT-class probability (fg); bg_max: mean largest foreground probability '
+                 '(bg objects)')
+    lines.append(AP_NOTE)
+    return '\n'.join(lines)
+
+
+# ---------------------------------------------------------------------------- CLI
+def parse_args(argv=None):
+    parser = argparse.ArgumentParser(description='Per-stage class split / objectness / AP50 '
+                                     'diagnostics of an SSGA model')
+    parser.add_argument('config', help='SSGA config file')
+    parser.add_argument('checkpoint', help='checkpoint file')
+    parser.add_argument('--data-root', help='overrides test_dataloader.dataset.data_root')
+    parser.add_argument('--ann-file', help='annotation json (absolute, or relative to the '
+                        'working directory or to the data root)')
+    parser.add_argument('--max-videos', type=int, help='keep N videos spread evenly')
+    parser.add_argument('--out', help='write the summary as JSON')
+    parser.add_argument('--cfg-options', nargs='+', action=DictAction,
+                        help='overrides merged into the config')
+    args = parser.parse_args(argv)
+    if args.max_videos is not None and args.max_videos < 1:
+        parser.error('--max-videos must be >= 1')
+    return args
+
+
+def resolve_ann_file(ann_file: str, data_root: Optional[str]) -> str:
+    if osp.isabs(ann_file):
+        return ann_file
+    if osp.isfile(ann_file) or not data_root:
+        return osp.abspath(ann_file)
+    return osp.abspath(osp.join(data_root, ann_file))
+
+
+def load_model(cfg: Config, checkpoint: str):
+    from mmengine.runner import load_checkpoint
+    from mmdet.registry import MODELS
+    if not osp.isfile(checkpoint):
+        raise SystemExit(f'checkpoint not found: {checkpoint}')
+    model = MODELS.build(cfg.model)
+    if not hasattr(model, 'ssga_head'):
+        raise SystemExit(f'{type(model).__name__} is not an SSGAVideoDetector (no ssga_head)')
+    try:
+        ckpt = load_checkpoint(model, checkpoint, map_location='cpu', strict=False,
+                               revise_keys=[(r'^module\.', '')])
+    except Exception as err:  # noqa: BLE001  (any unreadable / mismatched file)
+        raise SystemExit(f'checkpoint {checkpoint} does not load into this config\'s model: '
+                         f'{type(err).__name__}: {err}') from err
+    state = ckpt.get('state_dict', ckpt) if isinstance(ckpt, dict) else {}
+    missing = [k for k in model.state_dict() if k.startswith('ssga_head.') and k not in state]
+    if missing:
+        raise SystemExit(f'checkpoint {checkpoint} has no weights for {len(missing)} SSGA head '
+                         f'entries (e.g. {missing[0]}): not an SSGA checkpoint of this config')
+    return model.eval()
+
+
+def build_dataloader(cfg: Config, ann_file: str, max_videos: Optional[int]):
+    from mmengine.runner import Runner
+    loader_cfg = cfg.test_dataloader.copy()
+    loader_cfg.update(batch_size=1, num_workers=0, persistent_workers=False)
+    loader_cfg.dataset.ann_file = ann_file
+    if max_videos is not None:
+        with open(ann_file) as f:
+            num_videos = len(json.load(f).get('videos', []))
+        if max_videos < num_videos:
+            loader_cfg.dataset.indices = sorted(
+                {int(i) for i in np.linspace(0, num_videos - 1, max_videos).round()})
+    return Runner.build_dataloader(loader_cfg)
+
+
+def run(model, dataloader, num_classes: int) -> List[dict]:
+    """Every frame of the dataloader (batch 1, video order) recorded; the memory resets at
+    each video boundary (``FrameMemory.start_frame``) and once at the start."""
+    model.memory.reset()
+    records = []
+    bar = ProgressBar(len(dataloader))
+    for data in dataloader:
+        data = model.data_preprocessor(data, False)
+        inputs, tracks = data['inputs'], data['data_samples']
+        for t in range(len(tracks[0])):
+            records.append(record_frame(model, inputs[0, t:t + 1], tracks[0][t], num_classes))
+        bar.update()
+    print()
+    return records
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    cfg = Config.fromfile(args.config)
+    if args.cfg_options:
+        cfg.merge_from_dict(args.cfg_options)
+    init_default_scope(cfg.get('default_scope', 'mmdet'))
+    if cfg.get('custom_imports'):
+        from mmengine.utils import import_modules_from_strings
+        import_modules_from_strings(**cfg.custom_imports)
+    dataset_cfg = cfg.test_dataloader.dataset
+    if args.data_root:
+        dataset_cfg.data_root = args.data_root
+    ann_file = resolve_ann_file(args.ann_file or dataset_cfg.ann_file, dataset_cfg.get('data_root'))
+    if not osp.isfile(ann_file):
+        raise SystemExit(f'annotation file not found: {ann_file}')
+    gts, classes, has_degraded = load_gts(ann_file)
+    if not has_degraded:
+        print_log(f'{ann_file}: not every image has a boolean "degraded"; only the "all" '
+                  f'split is reported', logger='current', level=30)
+
+    model = load_model(cfg, args.checkpoint)
+    dataloader = build_dataloader(cfg, ann_file, args.max_videos)
+    records = run(model, dataloader, len(classes))
+    missing = {r['img_id'] for r in records} - set(gts)
+    if missing:
+        raise SystemExit(f'{len(missing)} recorded frames have no image in {ann_file}')
+    summary = summarize(records, gts, len(classes),
+                        ('all', 'degraded', 'clean') if has_degraded else ('all', ))
+    print(f'{args.config} | {args.checkpoint} | {ann_file} | '
+          f'{len({r["video_id"] for r in records})} videos')
+    print(format_table(summary))
+    if args.out:
+        os.makedirs(osp.dirname(osp.abspath(args.out)), exist_ok=True)
+        with open(args.out, 'w') as f:
+            json.dump(dict(config=args.config, checkpoint=args.checkpoint, ann_file=ann_file,
+                           classes=classes, note=AP_NOTE, fg_iou=FG_IOU, bg_iou=BG_IOU,
+                           splits=summary), f, indent=2)
+        print(f'written to {args.out}')
+    return summary
+
+
+if __name__ == '__main__':
+    main()
