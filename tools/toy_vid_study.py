@@ -72,6 +72,9 @@ VARIANTS = {
     'asc': ('ascending order', order_options('ascending')),
     'random': ('random order', order_options('random')),
     'matched': ('matched RoIs', ['model.ssga_head.roi_source=matched']),
+    'rois_labels': ('stage labels from the proposals', ['model.adapter.stage_targets=rois']),
+    'base_head': ('local features by the base box head',
+                  ['model.ssga_head.local_features=base_head']),
 }
 DELTAS = (0.9, 0.8, 0.7, 0.5)
 TEST_CFG = 'model.ssga_head.test_cfg'  # the one home of delta, max_stages, stop_on

@@ -488,6 +488,22 @@ def write_report(study_dir: str) -> str:
                     runs.metric(run, 'bbox_mAP_50', 'clean')]
                    for label, run in (('glimpse', 'ssga4_all'), ('matched', 'matched_all'))]),
             '']
+
+    # 7. What a stage learns from: its labels and the neighbour's features
+    out += ['## 7. Stage labels and local features', '',
+            'Two-stage stages are labelled on the box they refine, B_{i-1} (Cascade R-CNN, '
+            'the default), or on the proposals the base classified (`model.adapter.'
+            'stage_targets=rois`); the neighbour\'s RoI reaches a stage through its own grouped '
+            'conv (REGO, the default) or embedded by the base\'s frozen box head (`model.'
+            'ssga_head.local_features=base_head`).', '',
+            table(['variant', 'mAP', 'AP50', 'AP50 degraded', 'AP50 clean'],
+                  [[label, runs.metric(run), runs.metric(run, 'bbox_mAP_50'),
+                    runs.metric(run, 'bbox_mAP_50', 'degraded'),
+                    runs.metric(run, 'bbox_mAP_50', 'clean')]
+                   for label, run in (('B_{i-1} labels, grouped conv', 'ssga4_all'),
+                                      ('proposal labels', 'rois_labels_all'),
+                                      ('base box head features', 'base_head_all'))]),
+            '']
     out += peers_section(runs, study_dir)
     return _write(study_dir, out)
 

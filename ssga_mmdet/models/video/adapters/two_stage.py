@@ -55,25 +55,19 @@ class TwoStageAdapter(DetectorAdapter):
             base detector's own ``predict``; otherwise it equals the base detector run on
             those K proposals.
         stage_targets (str): which boxes the R-CNN assigner matches to the GT to label a
-            stage's objects. 'rois': the boxes the base head classified (the proposals for
-            Faster R-CNN), as the base classifier was trained, so a stage's scores keep the
-            base's meaning ("this proposal covers an object of class k") and an untrained
-            stage has the base's own loss; its box targets are still encoded against
-            B_{i-1}. 'stage_input': B_{i-1}, Cascade R-CNN's per-stage labels. A stage reads
-            dE_0, the feature of the proposal, not of B_{i-1} (only the neighbours are
-            sampled at B_{i-1}), so with 'stage_input' it must learn a new meaning of its
-            scores from features that do not cover the box it labels.
-
-    ``FrameObjects.state`` holds, per frame batch:
-        rois (B, N, 4): the boxes the last cascade stage's deltas apply to (the proposals
-            for Faster R-CNN); base_deltas (B, N, 4 or 4 * num_classes): those deltas;
-        logit_sum (B, N, K) or None: the sum of the earlier cascade stages' logits;
-        valid (B, N): False for padding (images of a batch with fewer than N proposals
-            repeat their last one); img_shapes: (h, w) per image, to clip boxes.
+            stage's objects. 'stage_input' (default): B_{i-1}, Cascade R-CNN's per-stage
+            labels, so a stage learns whether the box it refines covers an object.
+            'rois': the boxes the base head classified (the proposals for Faster R-CNN), as
+            the base classifier was trained, so a stage's scores keep the base's meaning
+            and an untrained stage has the base's own loss; box targets are still encoded
+            against B_{i-1}. A stage reads dE_0, the feature of the proposal, not of
+            B_{i-1}; 'rois' avoids asking it for a new meaning of its scores, but on the
+            ToyVID study it also gave up the degraded-frame gain (the report's ablation
+            'rois_labels'), so it is an option, not the default.
     """
 
     def __init__(self, detector: nn.Module, num_objects: int = 300,
-                 stage_targets: str = 'rois'):
+                 stage_targets: str = 'stage_input'):
         super().__init__(detector)
         if stage_targets not in STAGE_TARGETS:
             raise ValueError(f'stage_targets must be one of {STAGE_TARGETS}, '
