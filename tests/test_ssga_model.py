@@ -259,10 +259,11 @@ class LinearAdapter:
         return logits.softmax(-1)[..., :-1].max(-1).values
 
 
-@pytest.mark.parametrize('stop_on,stages', [('predictions', 1), ('embeds', 3)])
+@pytest.mark.parametrize('stop_on,stages', [('predictions', 1), ('scores', 1), ('embeds', 3)])
 def test_stop_criterion_compares_class_distributions_or_embeddings(stop_on, stages):
     """Stages that move the embeddings but not the prediction: comparing class distributions
-    stops after the first stage, comparing embeddings (the paper's rule) runs on."""
+    or probabilities stops after the first stage, comparing embeddings (the paper's rule)
+    runs on."""
     from ssga_mmdet.models import StepwiseGLAHead
     from ssga_mmdet.models.video.frame_objects import FrameObjects, NeighbourFrame
     torch.manual_seed(0)

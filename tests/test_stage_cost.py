@@ -185,7 +185,7 @@ def test_gather_and_mmcv_roi_align_give_the_same_stages():
         torch.testing.assert_close(a['boxes'], b['boxes'], atol=1e-3, rtol=1e-4)
 
 
-@pytest.mark.parametrize('stop_on', ['predictions', 'embeds'])
+@pytest.mark.parametrize('stop_on', ['predictions', 'embeds', 'scores'])
 def test_cached_stop_criterion_stops_where_recomputing_it_would(stop_on):
     model = build(num_stages=4)
     head, adapter = model.ssga_head, model.adapter
@@ -200,6 +200,9 @@ def test_cached_stop_criterion_stops_where_recomputing_it_would(stop_on):
     for out in every:
         if stop_on == 'embeds':
             sim = F.cosine_similarity(out['embeds'], embeds, dim=-1)
+        elif stop_on == 'scores':  # the largest change of any class probability, unweighted
+            sim = 1 - (adapter.class_probs(out['logits'])
+                       - adapter.class_probs(logits)).abs().amax(-1)
         else:
             cos = F.cosine_similarity(adapter.class_probs(out['logits']),
                                       adapter.class_probs(logits), dim=-1)
@@ -207,6 +210,8 @@ def test_cached_stop_criterion_stops_where_recomputing_it_would(stop_on):
                                       adapter.to_xyxy(out['prev_boxes'], frame),
                                       is_aligned=True)
         scores = torch.maximum(adapter.scores(out['logits']), adapter.scores(logits))
+        if stop_on == 'scores':
+            scores = torch.ones_like(scores)
         agreements.append(head.agreement(sim, scores))
         embeds, logits = out['embeds'], out['logits']
     values = sorted(set(agreements[:-1]))  # the last stage's is never checked

@@ -9,7 +9,11 @@ almost every frame and gives back the gain on degraded frames. The class distrib
 stages predict do converge stage by stage, so the default compares the predictions, class
 distributions and boxes: a frame stops once what it would report stops changing (the study
 report has the numbers for both rules).
-``stop_on='embeds'`` is the paper's criterion.
+``stop_on='embeds'`` is the paper's criterion. ``stop_on='scores'`` watches only what the
+ranking of detections reads, the class probabilities, without weighting objects by their
+score: a frame stops once no probability of any object moves by more than 1 - delta. The
+score-weighted 'predictions' rule discounts exactly the low-score objects of degraded
+frames whose scores the stages raise, so it stops there early.
 """
 from typing import List, Optional, Sequence
 
@@ -32,7 +36,7 @@ ROI_ALIGNS = ('gather', 'mmcv')
 HEAD, STAGE, ROI_EXTRACTION, BOX_CONVERSION, STOP, REMEMBER = (
     'ssga/head', 'ssga/stage', 'ssga/roi_extraction', 'ssga/box_conversion',
     'ssga/stop_criterion', 'ssga/remember')
-STOP_ON = ('predictions', 'embeds')
+STOP_ON = ('predictions', 'embeds', 'scores')
 
 
 @MODELS.register_module()
@@ -71,7 +75,8 @@ class StepwiseGLAHead(BaseModule):
         test_cfg (dict): ``delta`` (stop once stage i's and stage i-1's outputs agree more
             than this, see ``agreement``: 1.0 runs every stage, -1.0 only the first one),
             ``stop_on`` (which outputs: 'predictions', the class distributions and boxes
-            of stage i and i-1, or 'embeds', dE_i and dE_{i-1}; see the module docstring) and
+            of stage i and i-1, 'embeds', dE_i and dE_{i-1}, or 'scores', the class
+            probabilities alone, unweighted; see the module docstring) and
             ``max_stages`` (None: all trained stages). All can change after training.
     """
 
@@ -232,14 +237,15 @@ class StepwiseGLAHead(BaseModule):
                     with record_function(STOP):
                         if prev_scores is None:
                             prev_scores = adapter.scores(logits)
-                            if self.stop_on == 'predictions':
+                            if self.stop_on != 'embeds':
                                 prev_probs = adapter.class_probs(logits)
                         scores = adapter.scores(new_logits)
                         probs = (adapter.class_probs(new_logits)
-                                 if self.stop_on == 'predictions' else None)
+                                 if self.stop_on != 'embeds' else None)
                         similarity = self.similarity(
                             (new_embeds, probs, boxes_xyxy), (embeds, prev_probs, prev_xyxy))
-                        weights = torch.maximum(scores, prev_scores)
+                        weights = (torch.ones_like(scores) if self.stop_on == 'scores'
+                                   else torch.maximum(scores, prev_scores))
                         if valid is not None:
                             weights = weights * valid
                         stop = self.agreement(similarity, weights) > delta
@@ -269,10 +275,13 @@ class StepwiseGLAHead(BaseModule):
         """(B, N) how alike each object's outputs of this stage and of the previous one are,
         each given as (embeds (B, N, D), class probabilities (B, N, K) or None, boxes
         (B, N, 4) x1y1x2y2): the cosine of the class distributions times the IoU of the
-        boxes ('predictions'), or the cosine of dE_i and dE_{i-1} ('embeds')."""
+        boxes ('predictions'), the cosine of dE_i and dE_{i-1} ('embeds'), or one minus the
+        largest change of a class probability ('scores')."""
         (embeds, probs, boxes), (prev_embeds, prev_probs, prev_boxes) = current, previous
         if self.stop_on == 'embeds':
             return F.cosine_similarity(embeds, prev_embeds, dim=-1)
+        if self.stop_on == 'scores':
+            return 1 - (probs - prev_probs).abs().amax(-1)
         cos = F.cosine_similarity(probs, prev_probs, dim=-1)
         return cos * bbox_overlaps(boxes, prev_boxes, is_aligned=True)
 
