@@ -99,8 +99,9 @@ def evaluations(parts=PARTS) -> list:
         runs.append((f'{name}_d0.9', name, [f'{TEST_CFG}.delta=0.9'], 'val'))
     for delta in DELTAS[1:]:
         runs.append((f'ssga4_d{delta}', 'ssga4', [f'{TEST_CFG}.delta={delta}'], 'val'))
-    runs.append(('ssga4_d0.9_embeds', 'ssga4', [f'{TEST_CFG}.delta=0.9',
-                                                f'{TEST_CFG}.stop_on=embeds'], 'val'))
+    for rule in ('predictions', 'embeds'):
+        runs.append((f'ssga4_d0.9_{rule}', 'ssga4', [f'{TEST_CFG}.delta=0.9',
+                                                     f'{TEST_CFG}.stop_on={rule}'], 'val'))
     for k in (1, 2, 3):
         runs.append((f'ssga4_max{k}', 'ssga4',
                      [f'{TEST_CFG}.delta=1.0', f'{TEST_CFG}.max_stages={k}'], 'val'))

@@ -24,7 +24,7 @@ model = dict(
         glimpse_scales=(3.0, 2.0, 1.5, 1.0),
         roi_source='glimpse',
         ffn_ratio=2,
-        test_cfg=dict(delta=0.9, stop_on='predictions', max_stages=None)))
+        test_cfg=dict(delta=0.9, stop_on='scores', max_stages=None)))
 # The base detector's checkpoint (step 1); tools/run_toy_demo.sh passes it.
 load_from = None
 

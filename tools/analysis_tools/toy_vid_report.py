@@ -466,14 +466,19 @@ def write_report(study_dir: str) -> str:
     rows = [[d, runs.metric(run_d[d]), runs.metric(run_d[d], 'bbox_mAP_50'),
              runs.metric(run_d[d], 'bbox_mAP_50', 'degraded'), two(runs.stages(run_d[d])),
              two(fps[d] / bench['base_fps']) if d in fps else None] for d in deltas]
+    rows.append(['0.9, score-weighted predictions', runs.metric('ssga4_d0.9_predictions'),
+                 runs.metric('ssga4_d0.9_predictions', 'bbox_mAP_50'),
+                 runs.metric('ssga4_d0.9_predictions', 'bbox_mAP_50', 'degraded'),
+                 two(runs.stages('ssga4_d0.9_predictions')), None])
     rows.append(['0.9, paper\'s rule (embeds)', runs.metric('ssga4_d0.9_embeds'),
                  runs.metric('ssga4_d0.9_embeds', 'bbox_mAP_50'),
                  runs.metric('ssga4_d0.9_embeds', 'bbox_mAP_50', 'degraded'),
                  two(runs.stages('ssga4_d0.9_embeds')), None])
     out += ['## 5. Dynamic-stop threshold delta (the 4-stage model)', '',
-            'The stop compares two consecutive stages\' predictions (class distributions and '
-            'boxes, `stop_on=\'predictions\'`, the default); the last row compares their '
-            'embeddings dE_i and dE_{i-1}, as the paper does.', '',
+            'The stop compares two consecutive stages\' class probabilities (`stop_on='
+            '\'scores\'`, the default); the last rows compare their score-weighted class '
+            'distributions and boxes (`predictions`) and their embeddings dE_i and dE_{i-1}, '
+            'as the paper does (`embeds`).', '',
             table(['delta', 'mAP', 'AP50', 'AP50 degraded', 'mean stages', 'FPS / base FPS'],
                   rows), '', '![delta](delta.png)', '']
     plot_lines(osp.join(study_dir, 'delta.png'), deltas,

@@ -2,18 +2,16 @@
 objects with the i-th past frame, and at test time stops once two consecutive stages agree.
 
 What "agree" compares (``test_cfg.stop_on``). The paper takes the cosine similarity of the
-embeddings dE_i and dE_{i-1}. On the ToyVID study's Faster R-CNN model that cosine
-(score-weighted over a frame's objects) is high on every frame at every stage, since a stage
-adds a residual to a non-negative FC feature, so delta = 0.9 stops after the first stage on
-almost every frame and gives back the gain on degraded frames. The class distributions the
-stages predict do converge stage by stage, so the default compares the predictions, class
-distributions and boxes: a frame stops once what it would report stops changing (the study
-report has the numbers for both rules).
-``stop_on='embeds'`` is the paper's criterion. ``stop_on='scores'`` watches only what the
-ranking of detections reads, the class probabilities, without weighting objects by their
-score: a frame stops once no probability of any object moves by more than 1 - delta. The
-score-weighted 'predictions' rule discounts exactly the low-score objects of degraded
-frames whose scores the stages raise, so it stops there early.
+embeddings dE_i and dE_{i-1} (``'embeds'``). On the ToyVID study's Faster R-CNN model that
+cosine (score-weighted over a frame's objects) is high on every frame at every stage, since a
+stage adds a residual to a non-negative FC feature, so delta = 0.9 stops after the first stage
+on almost every frame and gives back the gain on degraded frames. ``'predictions'`` compares
+what a frame would report, class distributions times box IoU, each object weighted by its
+score; it discounts exactly the low-score objects of degraded frames whose scores the stages
+raise, so it stops there early too. The default, ``'scores'``, watches what the ranking of
+detections reads, the class probabilities, unweighted: a frame stops once no probability of
+any of its objects moves by more than 1 - delta (the study report has the numbers for all
+three rules).
 """
 from typing import List, Optional, Sequence
 
@@ -74,9 +72,9 @@ class StepwiseGLAHead(BaseModule):
             needs RoIAlign layers with avg pooling and a fixed ``sampling_ratio``.
         test_cfg (dict): ``delta`` (stop once stage i's and stage i-1's outputs agree more
             than this, see ``agreement``: 1.0 runs every stage, -1.0 only the first one),
-            ``stop_on`` (which outputs: 'predictions', the class distributions and boxes
-            of stage i and i-1, 'embeds', dE_i and dE_{i-1}, or 'scores', the class
-            probabilities alone, unweighted; see the module docstring) and
+            ``stop_on`` (which outputs: 'scores', the class probabilities of stage i and
+            i-1, unweighted; 'predictions', class distributions and boxes, score-weighted;
+            or 'embeds', dE_i and dE_{i-1}; see the module docstring) and
             ``max_stages`` (None: all trained stages). All can change after training.
     """
 
@@ -100,7 +98,7 @@ class StepwiseGLAHead(BaseModule):
                  sigma_in_hidden: bool = False,
                  local_features: str = 'roi_conv',
                  roi_align: str = 'gather',
-                 test_cfg: dict = dict(delta=0.9, stop_on='predictions', max_stages=None),
+                 test_cfg: dict = dict(delta=0.9, stop_on='scores', max_stages=None),
                  init_cfg=None):
         super().__init__(init_cfg=init_cfg)
         if embed_dims is None or cls_out_channels is None:
@@ -138,7 +136,7 @@ class StepwiseGLAHead(BaseModule):
         self.roi_source = roi_source
         self.match_iou_thr = match_iou_thr
         self.delta = test_cfg.get('delta', 0.9)
-        self.stop_on = test_cfg.get('stop_on', 'predictions')
+        self.stop_on = test_cfg.get('stop_on', 'scores')
         if self.stop_on not in STOP_ON:
             raise ValueError(f'test_cfg.stop_on must be one of {STOP_ON}, got {self.stop_on!r}')
         self.max_stages = test_cfg.get('max_stages', None)
