@@ -1,49 +1,9 @@
-# SSGA finetune of the ToyVID DINO base detector (step 2 of the two-step recipe): 4 stages
-# refine its 50 queries' objects with the 4 previous frames, sampling RoIs on its three
-# 128-channel levels (strides 8/16/32). As for the toy Faster R-CNN, and unlike the paper's
-# recipe, the base is frozen whole, classifier included, so that +SSGA is compared with exactly
-# the detector it was trained on.
-_base_ = ['../_base_/datasets/toy_vid.py', 'mmdet::_base_/default_runtime.py']
-custom_imports = dict(imports=['ssga_mmdet'], allow_failed_imports=False)
+# SSGA finetune of the ToyVID DINO base detector (step 2 of the two-step recipe): the toy
+# Faster R-CNN's SSGA recipe (4 stages, 300 iterations, base frozen whole) on DINO's 50 queries,
+# sampling RoIs on its three 128-channel levels (strides 8/16/32).
+_base_ = ['./ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py']
 
-num_stages = {{_base_.num_ref_frames}}
 model = dict(
-    type='SSGAVideoDetector',
     detector=dict(config='{{ fileDirname }}/../toy/dino-3scale_r18-tiny_1xb8-4e_toyvid.py'),
-    frozen_detector=True,
-    unfrozen_detector_modules=[],
-    stage_order={{_base_.stage_order}},
-    ssga_head=dict(
-        num_stages=num_stages,
-        num_heads=8,
-        roi_extractor=dict(
-            type='SingleRoIExtractor',
-            roi_layer=dict(type='RoIAlign', output_size=7, sampling_ratio=2),
-            out_channels=128,
-            featmap_strides=[8, 16, 32]),
-        glimpse_scales=(3.0, 2.0, 1.5, 1.0),
-        roi_source='glimpse',
-        ffn_ratio=2,
-        test_cfg=dict(delta=0.9, stop_on='scores', max_stages=None)))
-# The base detector's checkpoint (step 1): pass it with --cfg-options load_from=PATH.
-load_from = None
-
-# 300 iterations of 4 key frames (each with 4 references).
-max_iters = 300
-train_cfg = dict(type='IterBasedTrainLoop', max_iters=max_iters, val_interval=max_iters)
-val_cfg = dict(type='ValLoop')
-test_cfg = dict(type='TestLoop')
-param_scheduler = [
-    dict(type='LinearLR', start_factor=0.01, by_epoch=False, begin=0, end=50),
-    dict(type='MultiStepLR', by_epoch=False, milestones=[250], gamma=0.1)
-]
-optim_wrapper = dict(
-    type='OptimWrapper',
-    optimizer=dict(type='AdamW', lr=5e-4, weight_decay=1e-4),
-    clip_grad=dict(max_norm=1.0))
-custom_hooks = [dict(type='DynamicStopHook')]  # reports stages used; settings: test_cfg
-default_hooks = dict(
-    logger=dict(interval=20),
-    checkpoint=dict(by_epoch=False, interval=max_iters, max_keep_ckpts=1))
-log_processor = dict(by_epoch=False)
-randomness = dict(seed=0)
+    adapter=dict(_delete_=True),  # DETR-family objects are its queries: nothing to pick
+    ssga_head=dict(roi_extractor=dict(out_channels=128, featmap_strides=[8, 16, 32])))
