@@ -8,7 +8,7 @@ Inference: online, one frame at a time in video order; after a frame is detected
 frames.
 """
 import random
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, List, Tuple
 
 import torch
 from mmdet.registry import MODELS
@@ -28,25 +28,15 @@ class SSGAVideoDetector(BaseVideoDetector):
         ssga_head (dict): a ``StepwiseGLAHead`` config; ``embed_dims`` and
             ``cls_out_channels`` default to the detector's. Its ``test_cfg`` (``delta``,
             ``max_stages``, ``stop_on``) is the one home of the test-time settings.
-        frozen_detector, unfrozen_detector_modules, stage_order, adapter, data_preprocessor,
-            rescoring: see ``BaseVideoDetector``; the frozen detector's classification
-            heads train unless ``unfrozen_detector_modules`` says otherwise (the paper's
-            recipe). One past frame per stage: the memory holds ``num_stages`` frames.
+        **kwargs: ``BaseVideoDetector``'s (frozen_detector, unfrozen_detector_modules,
+            stage_order, adapter, data_preprocessor, init_cfg, rescoring); the frozen
+            detector's classification heads train unless ``unfrozen_detector_modules``
+            says otherwise (the paper's recipe). One past frame per stage: the memory holds
+            ``num_stages`` frames.
     """
 
-    def __init__(self,
-                 detector: dict,
-                 ssga_head: dict,
-                 frozen_detector: bool = True,
-                 unfrozen_detector_modules: Optional[Sequence[str]] = None,
-                 stage_order: str = 'descending',
-                 adapter: Optional[dict] = None,
-                 data_preprocessor: Optional[dict] = None,
-                 init_cfg=None,
-                 rescoring: Optional[dict] = None):
-        super().__init__(detector, ssga_head.get('num_stages', 4), frozen_detector,
-                         unfrozen_detector_modules, stage_order, adapter, data_preprocessor,
-                         init_cfg, rescoring)
+    def __init__(self, detector: dict, ssga_head: dict, **kwargs):
+        super().__init__(detector, ssga_head.get('num_stages', 4), **kwargs)
         head = dict(ssga_head)
         head.setdefault('type', 'StepwiseGLAHead')
         head.setdefault('embed_dims', self.adapter.embed_dims)
