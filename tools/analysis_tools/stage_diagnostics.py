@@ -31,7 +31,6 @@ import argparse
 import json
 import os
 import os.path as osp
-import random
 from typing import Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -56,20 +55,16 @@ def stage_names(num_stages: int) -> List[str]:
 @torch.no_grad()
 def record_frame(model, image: torch.Tensor, data_sample, num_classes: int) -> dict:
     """One frame (1, 3, H, W preprocessed) through the base and every stage, with the
-    model's memory of the previous frames, as ``SSGAVideoDetector.detect_frame`` but with
-    ``delta=None``; the frame is then pushed to the memory. Returns ``img_id`` and, per
+    model's memory of the previous frames (``SSGAVideoDetector.refine_frame`` with
+    ``delta=None``); the frame is then pushed to the memory. Returns ``img_id`` and, per
     stage (base first), ``probs`` (N, num_classes) foreground class probabilities and
     ``boxes`` (N, 4) x1y1x2y2 in original-image pixels (``scale_factor`` undone), of the
     frame's valid objects."""
-    head, adapter, memory = model.ssga_head, model.adapter, model.memory
+    adapter, memory = model.adapter, model.memory
     meta = data_sample.metainfo
     video_id, frame_id = meta.get('video_id'), int(meta['frame_id'])
     memory.start_frame(video_id, frame_id)  # resets at a video boundary
-    frame, _ = adapter.frame_objects(adapter.extract_feat(image), [data_sample])
-    current = head.remember(frame.feats, frame.boxes_xyxy, frame_id)
-    rng = (random.Random(f'{video_id}/{frame_id}') if model.stage_order == 'random' else None)
-    neighbours = memory.neighbours(current, frame_id, head.test_stages, model.stage_order, rng)
-    outputs = head(frame, neighbours, adapter)  # delta=None: every stage runs
+    frame, current, outputs = model.refine_frame(image, data_sample, frame_id, delta=None)
     memory.push(current, frame_id)
 
     valid = frame.state.get('valid')

@@ -8,7 +8,7 @@ Inference: online, one frame at a time in video order; after a frame is detected
 frames.
 """
 import random
-from typing import Dict, List, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import torch
 from mmdet.registry import MODELS
@@ -98,6 +98,19 @@ class SSGAVideoDetector(BaseVideoDetector):
     # ---------------------------------------------------------------- inference
     def detect_frame(self, image: Tensor, data_sample: DetDataSample, frame_id: int,
                      rescale: bool) -> Tuple[InstanceData, NeighbourFrame, dict]:
+        frame, current, outputs = self.refine_frame(image, data_sample, frame_id,
+                                                    self.ssga_head.delta)
+        final = outputs[-1] if outputs else dict(logits=frame.logits, boxes=frame.boxes,
+                                                 deltas=None)
+        results = self.adapter.predict(final['logits'], final['boxes'], final['deltas'], frame,
+                                       [data_sample], rescale)[0]
+        return results, current, dict(stages_used=len(outputs))
+
+    def refine_frame(self, image: Tensor, data_sample: DetDataSample, frame_id: int,
+                     delta: Optional[float]) -> Tuple[FrameObjects, NeighbourFrame, List[dict]]:
+        """The frame's base objects, what it leaves in the memory, and the outputs of the
+        stages it runs against the memory's past frames (every stage with ``delta`` None);
+        the memory itself is left as it is (``predict_frame`` pushes the frame)."""
         head = self.ssga_head
         frame, _ = self.adapter.frame_objects(self.adapter.extract_feat(image), [data_sample])
         current = head.remember(frame.feats, frame.boxes_xyxy, frame_id)
@@ -105,12 +118,7 @@ class SSGAVideoDetector(BaseVideoDetector):
                if self.stage_order == 'random' else None)
         neighbours = self.memory.neighbours(current, frame_id, head.test_stages,
                                             self.stage_order, rng)
-        outputs = head(frame, neighbours, self.adapter, delta=head.delta)
-        final = outputs[-1] if outputs else dict(logits=frame.logits, boxes=frame.boxes,
-                                                 deltas=None)
-        results = self.adapter.predict(final['logits'], final['boxes'], final['deltas'], frame,
-                                       [data_sample], rescale)[0]
-        return results, current, dict(stages_used=len(outputs))
+        return frame, current, head(frame, neighbours, self.adapter, delta=delta)
 
 
 def _stack_padded(boxes: List[Tensor]) -> Tensor:
