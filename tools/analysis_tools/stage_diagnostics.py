@@ -35,6 +35,7 @@ from typing import Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
+from mmdet.evaluation.functional import bbox_overlaps
 from mmengine.config import Config, DictAction
 from mmengine.logging import print_log
 from mmengine.registry import init_default_scope
@@ -119,18 +120,6 @@ def load_gts(ann_file: str) -> Tuple[Dict[int, dict], List[str], bool]:
 
 
 # ---------------------------------------------------------------------------- metrics
-def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(N, 4) x (M, 4) x1y1x2y2 -> (N, M) IoU (mmdet's convention, no +1)."""
-    a, b = np.asarray(a, np.float64).reshape(-1, 4), np.asarray(b, np.float64).reshape(-1, 4)
-    lt = np.maximum(a[:, None, :2], b[None, :, :2])
-    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
-    inter = np.clip(rb - lt, 0, None).prod(-1)
-    area_a = np.clip(a[:, 2:] - a[:, :2], 0, None).prod(-1)
-    area_b = np.clip(b[:, 2:] - b[:, :2], 0, None).prod(-1)
-    union = area_a[:, None] + area_b[None] - inter
-    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
-
-
 def nms_keep(boxes: np.ndarray, scores: np.ndarray, iou_thr: float = NMS_IOU) -> np.ndarray:
     """Indices kept by mmcv.ops.nms, highest score first."""
     if len(boxes) == 0:
@@ -159,7 +148,7 @@ def average_precision(dets: Sequence[Tuple[float, object, np.ndarray]],
         gts = gt_boxes.get(key)
         if gts is None or not len(gts):
             continue
-        iou = box_iou(box[None], gts)[0]
+        iou = bbox_overlaps(box[None], gts)[0]
         iou[matched[key]] = -1
         j = int(iou.argmax())
         if iou[j] >= iou_thr:
@@ -198,7 +187,7 @@ def _stage_metrics(records: Sequence[dict], gts: Dict[object, dict], stage: int,
         gt = gts[r['img_id']]
         base_boxes, probs, boxes = r['boxes'][0], r['probs'][stage], r['boxes'][stage]
         if len(base_boxes):
-            iou = box_iou(base_boxes, gt['boxes'])
+            iou = bbox_overlaps(base_boxes, gt['boxes'])
             best = iou.max(1) if iou.shape[1] else np.zeros(len(base_boxes))
             fg = best >= FG_IOU
             bg = best < BG_IOU
