@@ -233,17 +233,18 @@ class StepwiseGLAHead(BaseModule):
                         embeds, logits = new_embeds, new_logits
                         continue
                     with record_function(STOP):
-                        if prev_scores is None:
-                            prev_scores = adapter.scores(logits)
+                        weighted = self.stop_on != 'scores'  # by the objects' scores
+                        if i == 0:
+                            prev_scores = adapter.scores(logits) if weighted else None
                             if self.stop_on != 'embeds':
                                 prev_probs = adapter.class_probs(logits)
-                        scores = adapter.scores(new_logits)
+                        scores = adapter.scores(new_logits) if weighted else None
                         probs = (adapter.class_probs(new_logits)
                                  if self.stop_on != 'embeds' else None)
                         similarity = self.similarity(
                             (new_embeds, probs, boxes_xyxy), (embeds, prev_probs, prev_xyxy))
-                        weights = (torch.ones_like(scores) if self.stop_on == 'scores'
-                                   else torch.maximum(scores, prev_scores))
+                        weights = (torch.maximum(scores, prev_scores) if weighted
+                                   else torch.ones_like(similarity))
                         if valid is not None:
                             weights = weights * valid
                         stop = self.agreement(similarity, weights) > delta
