@@ -12,6 +12,7 @@ from mmengine.structures import InstanceData
 import ssga_mmdet  # noqa: F401
 
 sys.path.insert(0, str(Path(__file__).parent))
+from online_checks import check_past_only_and_reset  # noqa: E402
 from tiny_models import tiny_detector_cfg  # noqa: E402
 
 H = W = 64
@@ -137,25 +138,8 @@ def test_memory_resets_between_videos_and_reads_only_past_frames():
     model = build(num_stages=2)
     perturb_stages(model)
     model.ssga_head.delta = 1.0
-    images = torch.randn(4, 3, H, W)
-    other = torch.randn(3, 3, H, W)
-
-    fresh = predict_clip(model, images, clip(4, video_id=1))
-    predict_clip(model, other, clip(3, video_id=2))  # another video first ...
-    after_other = predict_clip(model, images, clip(4, video_id=1))
-    for (b1, s1), (b2, s2) in zip(fresh, after_other):  # ... changes nothing
-        assert torch.equal(b1, b2) and torch.equal(s1, s2)
-
-    changed_future = images.clone()
-    changed_future[3] = other[0]
-    changed_past = images.clone()
-    changed_past[1] = other[1]
-    future = predict_clip(model, changed_future, clip(4))
-    past = predict_clip(model, changed_past, clip(4))
-    for t in range(3):  # frames before the changed frame 3 see nothing of it
-        assert torch.equal(future[t][0], fresh[t][0])
-    assert not torch.allclose(past[2][0], fresh[2][0])  # frame 2 reads frame 1
-    assert torch.equal(past[0][0], fresh[0][0])
+    check_past_only_and_reset(lambda images, video: predict_clip(
+        model, images, clip(len(images), video_id=video)), H, W)
 
 
 def test_delta_controls_how_many_stages_run():
