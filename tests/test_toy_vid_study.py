@@ -54,12 +54,17 @@ def test_single_frame_videos(tmp_path):
     assert sorted(v['id'] for v in out['videos']) == [10, 11, 12]
 
 
+def bench_row(delta: float, stages: float, ratio: float, matched=None) -> dict:
+    """A row of ``benchmark.py --out-json`` with the base at 20 FPS."""
+    return dict(delta=delta, stages=stages, seconds=0.05 * ratio, fps=20 / ratio,
+                latency_ratio=ratio, matched_latency_ratio=matched)
+
+
 def fake_study(root: Path, degraded_ap50: dict, clean_ap50: dict, maps: dict, stages: dict):
     """A study dir whose runs have the given AP50 (degraded/clean, %) and mAP (all, %)."""
     fake_runs(root, [run for run, _, _, _ in study.evaluations()], degraded_ap50, clean_ap50,
               maps, stages)
-    rows = [dict(delta=d, fps=10.0 / (1 + i), stages=4 - i)
-            for i, d in enumerate([1.0, 0.9, 0.8, 0.7, 0.5])]
+    rows = [bench_row(d, 4 - i, 2.0 * (1 + i)) for i, d in enumerate([1.0, 0.9, 0.8, 0.7, 0.5])]
     (root / 'benchmark.json').write_text(json.dumps(dict(device='cpu', base_fps=20.0,
                                                          rows=rows)))
 
@@ -172,7 +177,7 @@ def test_study_plan_trains_each_base_once_before_its_variants(tmp_path, monkeypa
             work = Path(cmd[cmd.index('--work-dir') + 1])
             fake_runs(work.parent.parent, [work.name], {}, {}, {}, {})
         elif name == 'benchmark':
-            rows = [dict(delta=d, fps=10.0, stages=4.0) for d in (1.0, 0.9)]
+            rows = [bench_row(d, 4.0, 2.0) for d in (1.0, 0.9)]
             Path(cmd[cmd.index('--out-json') + 1]).write_text(
                 json.dumps(dict(device='cpu', base_fps=20.0, rows=rows)))
         elif name == 'report':
@@ -198,3 +203,16 @@ def test_study_plan_trains_each_base_once_before_its_variants(tmp_path, monkeypa
     assert f'load_from={tmp_path}/w/data_seed4/base/ckpt.pth' in ssga
     meta = json.loads((tmp_path / 'w' / 'study.json').read_text())
     assert meta['datasets'] == {'3': '.', '4': 'data_seed4'} and meta['parts'] == ['headline']
+
+
+def test_speed_section_reads_every_timed_delta_and_judges_the_matched_base():
+    bench = dict(device='CPU X', num_frames=10, rows=[
+        bench_row(-1.0, 1.0, 1.10, 1.20), bench_row(1.0, 4.0, 1.60, 1.45),
+        bench_row(0.9, 3.5, 1.50, 1.40)])
+    lines = report.speed_section(bench)
+    text = '\n'.join(lines)
+    assert 'CPU X' in text
+    table_rows = lines[4].splitlines()[2:]
+    assert [r.split(' | ')[1] for r in table_rows] == ['4.00', '3.50', '1.00']  # most first
+    assert '| 4 stages: latency <= 1.50x the base | 1.45x | yes |' in text  # matched base
+    assert '| 1 stage: latency <= 1.15x the base | 1.20x | NO |' in text

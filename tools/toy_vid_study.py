@@ -21,7 +21,8 @@ dataset only, and the report says so. For each dataset the study
    and clean frames), the 4-stage model also at delta 0.9 / 0.8 / 0.7 / 0.5, at delta 0.9 with
    the paper's stop rule (embeddings), with 1..3 stages, and on the val frames cut into
    one-frame videos (no past frame at all);
-5. times base vs SSGA side by side with ``tools/analysis_tools/benchmark.py``;
+5. times base vs SSGA side by side with ``tools/analysis_tools/benchmark.py`` (every
+   delta scored, and delta -1.0: the first stage only);
 6. (first dataset, part ``peers``) the peers (``PEER_RUNS``): finetunes SELSA (4 past
    frames) on the same base for as many iterations, scores it, the base and SSGA with online
    box rescoring, and times each side by side with its base;
@@ -223,7 +224,8 @@ class Study:
         if not osp.exists(bench):
             self.run('benchmark', [self.py, 'tools/analysis_tools/benchmark.py', SSGA_CFG,
                                    self.checkpoint('ssga4'), '--num-frames', '200',
-                                   '--deltas', '1.0', *map(str, DELTAS), '--out-json', bench,
+                                   '--deltas', '1.0', *map(str, DELTAS), '-1.0',
+                                   '--out-json', bench,
                                    '--cfg-options', *self.data_options()], threads=1)
 
 

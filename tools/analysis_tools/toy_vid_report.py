@@ -22,6 +22,8 @@ MIN_DYNAMIC_KEEP = 0.99  # of the all-stage mAP, at delta 0.9
 MIN_PAST_GAIN, MIN_PAST_GAIN_EACH = 5.0, 3.0  # with past frames - without, AP50 degraded
 MIN_MEAN_DEGRADED_GAIN, MIN_DEGRADED_GAIN_EACH = 7.0, 5.0  # +SSGA - base, AP50 degraded
 MIN_CLEAN_CHANGE_EACH = -0.5  # +SSGA - base, AP50 clean (the mean must not be below 0)
+# latency over the base detector with the same proposals, toy configs (the cost issue)
+MAX_LATENCY_ALL_STAGES, MAX_LATENCY_ONE_STAGE = 1.5, 1.15
 
 
 class Runs:
@@ -101,6 +103,31 @@ def targets(runs: Runs) -> list:
     out.append((f'delta 0.9 keeps >= {MIN_DYNAMIC_KEEP:.0%} of the all-stage mAP with fewer '
                 f'than 4 stages on average', f'{keep:.1%} with {stages:.2f} stages',
                 keep >= MIN_DYNAMIC_KEEP and stages < 4))
+    return out
+
+
+def speed_section(bench: dict) -> list:
+    """Every delta the benchmark timed (delta -1.0: the first stage only), side by side with
+    the base in one run, and the latency targets, against the base that keeps as many
+    proposals as SSGA refines (mmdet's own test_cfg when it already does)."""
+    rows = sorted(bench['rows'], key=lambda r: -r['stages'])
+    ratio = lambda r: r['matched_latency_ratio'] or r['latency_ratio']  # noqa: E731
+    out = ['### Speed', '',
+           f'Online, batch 1, data loading excluded, {bench.get("num_frames", "the")} val '
+           f'frames, on {bench["device"]}; each row timed side by side with the base detector in one run '
+           f'(same frames, interleaved).', '',
+           table(['delta', 'mean stages', 'ms / frame', 'latency / base'],
+                 [[r['delta'], two(r['stages']), f'{1e3 * r["seconds"]:.1f}',
+                   f'{ratio(r):.2f}x'] for r in rows]), '']
+    checks = []
+    for stages, limit in ((4.0, MAX_LATENCY_ALL_STAGES), (1.0, MAX_LATENCY_ONE_STAGE)):
+        row = next((r for r in rows if r['stages'] == stages), None)
+        if row is not None:
+            checks.append((f'{stages:.0f} stage{"s" if stages > 1 else ""}: latency <= '
+                           f'{limit:.2f}x the base', f'{ratio(row):.2f}x',
+                           'yes' if ratio(row) <= limit else 'NO'))
+    if checks:
+        out += [table(['target', 'measured', 'met'], checks), '']
     return out
 
 
@@ -398,6 +425,8 @@ def write_report(study_dir: str) -> str:
                 [runs.metric(run)] for label, run in
                 (('base', 'base'), ('+SSGA, no past frames', 'ssga4_single'),
                  ('+SSGA, 4 past frames', 'ssga4_all'))]), '']
+    if bench:
+        out += speed_section(bench)
 
     lines, stats = datasets_section(study_dir, meta)
     out += lines
