@@ -165,10 +165,11 @@ def test_study_plan_trains_each_base_once_before_its_variants(tmp_path, monkeypa
     leaves behind: every dataset is generated with its own seed, its base trained once and
     before the SSGA finetune that loads it, the headline scored on every dataset and the
     ablations only on the first."""
-    calls = []
+    calls, used_threads = [], {}
 
     def fake_run(self, name, cmd, threads):
         calls.append((self.data_seed, name, cmd))
+        used_threads[name] = threads
         if name.startswith('train_'):
             work = Path(cmd[cmd.index('--work-dir') + 1])
             work.mkdir(parents=True, exist_ok=True)
@@ -203,6 +204,18 @@ def test_study_plan_trains_each_base_once_before_its_variants(tmp_path, monkeypa
     assert f'load_from={tmp_path}/w/data_seed4/base/ckpt.pth' in ssga
     meta = json.loads((tmp_path / 'w' / 'study.json').read_text())
     assert meta['datasets'] == {'3': '.', '4': 'data_seed4'} and meta['parts'] == ['headline']
+    assert used_threads['train_base'] == 1  # two bases train at once, one per worker
+
+
+def test_a_single_dataset_trains_its_base_on_every_worker_core(tmp_path, monkeypatch):
+    used = {}
+    monkeypatch.setattr(study.Study, '_train',
+                        lambda self, variant, threads: used.setdefault(variant, threads))
+    monkeypatch.setattr(study.Study, 'test', lambda self, *args, threads: None)
+    one = study.Study(str(tmp_path), str(tmp_path / 'd'), 0, ['headline'], base_threads=2)
+    for job in one.jobs():
+        job()
+    assert used == {'base': 2, 'ssga4': 1}
 
 
 def test_speed_section_reads_every_timed_delta_and_judges_the_matched_base():

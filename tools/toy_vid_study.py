@@ -113,8 +113,9 @@ def evaluations(parts=PARTS) -> list:
 class Study:
     """One dataset's runs: ToyVID of ``data_seed`` in ``data``, outputs in ``out``."""
 
-    def __init__(self, out: str, data: str, data_seed: int, parts=PARTS):
+    def __init__(self, out: str, data: str, data_seed: int, parts=PARTS, base_threads=1):
         self.out = osp.abspath(out)
+        self.base_threads = base_threads  # a base alone in the pool may use every worker's core
         self.data = osp.abspath(data)
         self.data_seed = data_seed
         self.parts = tuple(parts)
@@ -159,7 +160,7 @@ class Study:
 
     def train(self, variant: str, threads: int) -> None:
         if variant != 'base':
-            self.train('base', threads)  # the variants of one dataset share its base
+            self.train('base', self.base_threads)  # the variants of one dataset share it
         with self.base_lock if variant == 'base' else contextlib.nullcontext():
             self._train(variant, threads)
 
@@ -205,7 +206,7 @@ class Study:
             by_variant.setdefault(run[1], []).append(run)
 
         def variant_job(variant):
-            self.train(variant, threads=1)
+            self.train(variant, threads=self.base_threads if variant == 'base' else 1)
             for run in by_variant[variant]:
                 self.test(*run, threads=1)
 
@@ -232,9 +233,12 @@ class Study:
 def main(args) -> None:
     start = time.time()
     first, *others = args.data_seeds
-    studies = [Study(args.work_dir, args.data, first, args.parts)] + [
+    # every variant waits for its dataset's base: with fewer datasets than workers the
+    # bases would train one thread each beside idle cores
+    base_threads = max(1, args.jobs // len(args.data_seeds))
+    studies = [Study(args.work_dir, args.data, first, args.parts, base_threads)] + [
         Study(osp.join(args.work_dir, f'data_seed{seed}'), f'{args.data}_seed{seed}', seed,
-              ['headline']) for seed in others]
+              ['headline'], base_threads) for seed in others]
     for study in studies:
         study.prepare_data()
     with ThreadPoolExecutor(args.jobs) as pool:
