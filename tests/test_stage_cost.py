@@ -225,19 +225,23 @@ def test_cached_stop_criterion_stops_where_recomputing_it_would(stop_on):
         torch.testing.assert_close(got[-1]['logits'], every[expected - 1]['logits'])
 
 
-def test_sigma_in_hidden_width_starts_as_the_identity_and_is_smaller():
+def test_lean_stage_starts_as_the_identity_and_is_smaller():
+    """sigma in the hidden width and a linear N_box: an untrained stage still returns the
+    base prediction, with a third of sigma's and a sixtieth of N_box's weights at D = 1024."""
     torch.manual_seed(0)
     wide = dict(embed_dims=1024, hidden_dims=256, feat_channels=256, roi_size=7, num_heads=8,
                 cls_out_channels=31)
-    plain, lean = GlobalLocalStage(**wide), GlobalLocalStage(**wide, sigma_in_hidden=True)
-    count = lambda m: sum(p.numel() for p in m.ffn.parameters())  # noqa: E731
-    assert count(lean) * 3 < count(plain)
+    plain = GlobalLocalStage(**wide)
+    lean = GlobalLocalStage(**wide, sigma_in_hidden=True, linear_reg=True)
+    count = lambda m: sum(p.numel() for p in m.parameters())  # noqa: E731
+    assert count(lean.ffn) * 3 < count(plain.ffn)
+    assert count(lean.reg) == 1024 * 4 + 4 and count(plain.reg) == 1024 * 256 + 256 + 256 * 4 + 4
     embeds = torch.randn(1, 5, 1024)
     classifier = torch.nn.Linear(1024, 31)
     x, logits, deltas = lean(embeds, torch.randn(5, 256, 7, 7), classifier)
     torch.testing.assert_close(x, embeds)
     torch.testing.assert_close(logits, classifier(embeds))
-    assert not deltas.any()
+    assert deltas.shape == (1, 5, 4) and not deltas.any()
 
 
 SSGA_CFG = 'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py'

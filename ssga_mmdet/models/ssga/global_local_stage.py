@@ -75,12 +75,15 @@ class GlobalLocalStage(nn.Module):
             for 1024-d R-CNN embeddings at H = 256 it takes sigma from 2 D * ffn_ratio * H
             weights to 2 ffn_ratio H^2 (the paper's sigma is the latter form; a changed
             model: train it and judge it on the study).
+        linear_reg (bool): N_box as one linear layer D -> 4, the form of R-CNN's own
+            ``fc_reg``, instead of an MLP D -> H -> 4 (the form of DETR's box heads); at
+            D = 1024 the MLP is a sixth of a lean stage's weights.
     """
 
     def __init__(self, embed_dims: int, hidden_dims: int, feat_channels: int, roi_size: int,
                  num_heads: int, cls_out_channels: int, ffn_ratio: int = 4,
                  dropout: float = 0.0, sigma_in_hidden: bool = False,
-                 local_features: str = 'roi_conv'):
+                 local_features: str = 'roi_conv', linear_reg: bool = False):
         super().__init__()
         if local_features not in LOCAL_FEATURES:
             raise ValueError(f'local_features must be one of {LOCAL_FEATURES}, '
@@ -106,9 +109,9 @@ class GlobalLocalStage(nn.Module):
             nn.ReLU(inplace=True), nn.Dropout(dropout),
             nn.Linear(ffn_ratio * hidden_dims, width))
         self.cls = nn.Linear(embed_dims, cls_out_channels)  # N_cls = base classifier + this
-        self.reg = nn.Sequential(  # N_box
-            nn.Linear(embed_dims, hidden_dims), nn.ReLU(inplace=True),
-            nn.Linear(hidden_dims, 4))
+        self.reg = (nn.Sequential(nn.Linear(embed_dims, 4)) if linear_reg else  # N_box
+                    nn.Sequential(nn.Linear(embed_dims, hidden_dims), nn.ReLU(inplace=True),
+                                  nn.Linear(hidden_dims, 4)))
         for last in (self.combine, self.ffn[-1], self.cls, self.reg[-1]):
             nn.init.zeros_(last.weight)
             nn.init.zeros_(last.bias)

@@ -60,11 +60,11 @@ class StepwiseGLAHead(BaseModule):
             matched also computes every reference's base boxes in training. Either box is
             clipped to the image (as REGO clips its glimpses).
         match_iou_thr (float): see ``roi_source``.
-        ffn_ratio (int), dropout (float), sigma_in_hidden (bool), local_features (str): of
-            each stage (see ``GlobalLocalStage``); with local_features='base_head' the
-            RoI features are embedded by the adapter's ``embed_rois`` (the base's frozen box
-            head), so ``roi_extractor`` must give what that head reads (its channels and
-            output size).
+        ffn_ratio (int), dropout (float), sigma_in_hidden (bool), local_features (str),
+            linear_reg (bool): of each stage (see ``GlobalLocalStage``); with
+            local_features='base_head' the RoI features are embedded by the adapter's
+            ``embed_rois`` (the base's frozen box head), so ``roi_extractor`` must give what
+            that head reads (its channels and output size).
         roi_align (str): how the RoI features are computed, same numbers either way:
             'gather' (``GatherRoIAlign``: one weighted gather over the channel-last pixels
             of all levels, which ``remember`` stores once per frame) or 'mmcv' (the
@@ -97,6 +97,7 @@ class StepwiseGLAHead(BaseModule):
                  dropout: float = 0.0,
                  sigma_in_hidden: bool = False,
                  local_features: str = 'roi_conv',
+                 linear_reg: bool = False,
                  roi_align: str = 'gather',
                  test_cfg: dict = dict(delta=0.9, stop_on='scores', max_stages=None),
                  init_cfg=None):
@@ -125,7 +126,7 @@ class StepwiseGLAHead(BaseModule):
             GlobalLocalStage(embed_dims, hidden_dims or embed_dims,
                              self.roi_extractor.out_channels, roi_size[0], num_heads,
                              cls_out_channels, ffn_ratio, dropout, sigma_in_hidden,
-                             local_features)
+                             local_features, linear_reg)
             for _ in range(num_stages))
         self.local_features = local_features
         self.roi_align = roi_align

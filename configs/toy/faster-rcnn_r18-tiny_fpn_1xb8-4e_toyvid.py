@@ -24,14 +24,16 @@ model = dict(
         rpn=dict(nms_pre=300, max_per_img=100),
         rcnn=dict(max_per_img=50)))
 
-# 2 epochs of the default ToyVID (1920 frames, 480 iterations): about 5 minutes on 2 cores.
-max_epochs = 2
+# 4 epochs of the default ToyVID (1920 frames, 956 iterations), with the colour jitter of
+# the dataset config: trained for 2 epochs without it, the base scored far lower on val than
+# on train videos, and that gap decided whether SSGA's stages helped (the study report).
+max_epochs = 4
 train_cfg = dict(type='EpochBasedTrainLoop', max_epochs=max_epochs, val_interval=max_epochs)
 val_cfg = dict(type='ValLoop')
 test_cfg = dict(type='TestLoop')
 param_scheduler = [
     dict(type='LinearLR', start_factor=0.01, by_epoch=False, begin=0, end=100),
-    dict(type='MultiStepLR', by_epoch=False, milestones=[400], gamma=0.1)
+    dict(type='MultiStepLR', by_epoch=False, milestones=[800], gamma=0.1)
 ]
 optim_wrapper = dict(
     type='OptimWrapper',
