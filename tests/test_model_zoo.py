@@ -91,7 +91,7 @@ def fake_study(root: Path, names=('base', 'ssga4_d0.9', 'ssga4_all', 'selsa4')) 
     (root / 'study.json').write_text(json.dumps(dict(
         device='CPU (test); 2 CPU cores', ssga_config=SSGA_TOY,
         selsa_config='configs/selsa/selsa_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py',
-        base_config='configs/toy/faster-rcnn_r18-tiny_fpn_1xb8-2e_toyvid.py')))
+        base_config='configs/toy/faster-rcnn_r18-tiny_fpn_1xb8-4e_toyvid.py')))
     (root / 'report.md').write_text('# ToyVID study\n\n| model | AP50 |\n|---|---|\n'
                                     '| base | 55.5 |\n\n![plot](main_ap50.png)\n')
     (root / 'benchmark.json').write_text(json.dumps(dict(
@@ -141,7 +141,7 @@ def test_update_model_zoo_writes_the_study_figures(checkout, tmp_path_factory):
             rows[labels['ssga4_all']]['FPS']) == ('12.3', '7.3', '5.5')
     assert rows[labels['ssga4_d0.9']]['mean stages'] == '3.35'
     assert rows[labels['base']]['mean stages'] == '-'
-    assert '../toy/faster-rcnn_r18-tiny_fpn_1xb8-2e_toyvid.py' in rows[labels['base']]['config']
+    assert '../toy/faster-rcnn_r18-tiny_fpn_1xb8-4e_toyvid.py' in rows[labels['base']]['config']
 
     meta = yaml.safe_load((checkout / 'configs/ssga/metafile.yml').read_text())
     toy = next(m for m in meta['Models'] if m['Config'] == SSGA_TOY)

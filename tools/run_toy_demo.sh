@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The README's main job on the embedded default, ToyVID, following the two-step recipe:
 #   1. train the single-frame base detector with plain mmdet,
-#   2. finetune SSGA on it with the base frozen but for its classifier,
+#   2. finetune SSGA on it with the base frozen,
 # then score both on the same validation videos and print the leaderboard rows: the base,
 # +SSGA with every stage (delta 1.0) and +SSGA with the dynamic stop at the default delta 0.9.
 # Each step is skipped when its output exists (delete work_dirs/toy_demo to start over).
@@ -10,7 +10,7 @@ cd "$(dirname "$0")/.."
 py=${PYTHON_BIN:-.venv/bin/python}
 data=${TOY_DATA:-data/toy_vid}
 out=${WORK_DIR:-work_dirs/toy_demo}
-base_cfg=configs/toy/faster-rcnn_r18-tiny_fpn_1xb8-2e_toyvid.py
+base_cfg=configs/toy/faster-rcnn_r18-tiny_fpn_1xb8-4e_toyvid.py
 ssga_cfg=configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py
 data_opts=(train_dataloader.dataset.data_root="$data/" val_dataloader.dataset.data_root="$data/"
            test_dataloader.dataset.data_root="$data/"

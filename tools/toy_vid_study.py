@@ -45,7 +45,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 
 ROOT = osp.dirname(osp.dirname(osp.abspath(__file__)))
-BASE_CFG = 'configs/toy/faster-rcnn_r18-tiny_fpn_1xb8-2e_toyvid.py'
+BASE_CFG = 'configs/toy/faster-rcnn_r18-tiny_fpn_1xb8-4e_toyvid.py'
 SSGA_CFG = 'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py'
 # glimpse scale of stage i when a model has l stages: farthest frame (stage 1) widest
 GLIMPSE_SCALES = {1: [3.0], 2: [3.0, 2.0], 3: [3.0, 2.0, 1.5], 4: [3.0, 2.0, 1.5, 1.0],

@@ -9,7 +9,7 @@ custom_imports = dict(imports=['ssga_mmdet'], allow_failed_imports=False)
 
 model = dict(
     type='SingleFrameVideoDetector',
-    detector=dict(config='{{ fileDirname }}/../toy/faster-rcnn_r18-tiny_fpn_1xb8-2e_toyvid.py'),
+    detector=dict(config='{{ fileDirname }}/../toy/faster-rcnn_r18-tiny_fpn_1xb8-4e_toyvid.py'),
     rescoring={{_base_.rescoring}})
 test_cfg = dict(type='TestLoop')
 val_cfg = dict(type='ValLoop')

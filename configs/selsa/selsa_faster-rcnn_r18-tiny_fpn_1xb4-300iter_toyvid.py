@@ -11,7 +11,7 @@ _base_ = '../ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py'
 model = dict(
     _delete_=True,
     type='SELSAVideoDetector',
-    detector=dict(config='{{ fileDirname }}/../toy/faster-rcnn_r18-tiny_fpn_1xb8-2e_toyvid.py'),
+    detector=dict(config='{{ fileDirname }}/../toy/faster-rcnn_r18-tiny_fpn_1xb8-4e_toyvid.py'),
     adapter=dict(num_objects=100),  # the base's 100 test proposals, key and references
     num_ref_frames={{_base_.num_ref_frames}},  # trained and tested with the 4 past frames
     frozen_detector=True,

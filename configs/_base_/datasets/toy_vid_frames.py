@@ -14,6 +14,10 @@ train_pipeline = [
     dict(type='LoadAnnotations', with_bbox=True),
     dict(type='Resize', scale=img_scale, keep_ratio=True),
     dict(type='RandomFlip', prob=0.5),
+    # ToyVID's colours say nothing about the class (each object draws its own; the classes
+    # differ in texture only): brightness, contrast, saturation and hue jitter is free of label
+    # leakage and keeps a base from telling its 96 training videos' objects apart by colour.
+    dict(type='PhotoMetricDistortion', hue_delta=90),
     dict(type='PackDetInputs')
 ]
 test_pipeline = [
