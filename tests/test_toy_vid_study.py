@@ -229,3 +229,16 @@ def test_speed_section_reads_every_timed_delta_and_judges_the_matched_base():
     assert [r.split(' | ')[1] for r in table_rows] == ['4.00', '3.50', '1.00']  # most first
     assert '| 4 stages: latency <= 1.50x the base | 1.45x | yes |' in text  # matched base
     assert '| 1 stage: latency <= 1.15x the base | 1.20x | NO |' in text
+
+
+def test_the_ablations_train_and_score_every_variant(tmp_path, monkeypatch):
+    trained, scored = [], []
+    monkeypatch.setattr(study.Study, '_train',
+                        lambda self, variant, threads: trained.append(variant))
+    monkeypatch.setattr(study.Study, 'test',
+                        lambda self, run, variant, *args, threads: scored.append(run))
+    full = study.Study(str(tmp_path), str(tmp_path / 'd'), 0, ['headline', 'ablations'])
+    for job in full.jobs():
+        job()
+    assert set(trained) == {'base', *study.VARIANTS}
+    assert sorted(scored) == sorted(run for run, _, _, _ in study.evaluations(full.parts))

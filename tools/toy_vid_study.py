@@ -76,6 +76,12 @@ VARIANTS = {
     'rois_labels': ('stage labels from the proposals', ['model.adapter.stage_targets=rois']),
     'base_head': ('local features by the base box head',
                   ['model.ssga_head.local_features=base_head']),
+    'wide_stage': ('the paper\'s stage width: 256-d, sigma on the combined embedding, MLP N_box, '
+                   '7 x 7 RoI of 2 x 2 samples',
+                   ['model.ssga_head.hidden_dims=256', 'model.ssga_head.sigma_in_hidden=False',
+                    'model.ssga_head.linear_reg=False',
+                    'model.ssga_head.roi_extractor.roi_layer.output_size=7',
+                    'model.ssga_head.roi_extractor.roi_layer.sampling_ratio=2']),
 }
 DELTAS = (0.9, 0.8, 0.7, 0.5)
 TEST_CFG = 'model.ssga_head.test_cfg'  # the one home of delta, max_stages, stop_on
@@ -210,7 +216,8 @@ class Study:
             for run in by_variant[variant]:
                 self.test(*run, threads=1)
 
-        order = ['ssga8', 'ssga4', 'matched', 'random', 'asc', 'ssga3', 'ssga2', 'ssga1', 'base']
+        longest = ['ssga8', 'ssga4', 'matched', 'wide_stage', 'base_head']  # then the rest
+        order = longest + [v for v in by_variant if v not in longest and v != 'base'] + ['base']
         chains = [lambda v=v: variant_job(v) for v in order if v in by_variant]
         if 'peers' in self.parts:
             chains.insert(0, lambda: peers_job(self))  # three SELSA trainings: the longest

@@ -8,7 +8,7 @@ custom_imports = dict(imports=['ssga_mmdet'], allow_failed_imports=False)
 num_stages = {{_base_.num_ref_frames}}
 model = dict(
     type='SSGAVideoDetector',
-    detector=dict(config='{{ fileDirname }}/../toy/faster-rcnn_r18-tiny_fpn_1xb8-2e_toyvid.py'),
+    detector=dict(config='{{ fileDirname }}/../toy/faster-rcnn_r18-tiny_fpn_1xb8-4e_toyvid.py'),
     adapter=dict(num_objects=100),
     frozen_detector=True,
     unfrozen_detector_modules=[],
@@ -16,9 +16,17 @@ model = dict(
     ssga_head=dict(
         num_stages=num_stages,
         num_heads=8,
+        # The lean stage. On this tiny base (128 px frames) a 256-d stage of the paper's form
+        # on 100 objects costs about a quarter of the base's FLOPs; aggregating in 128-d with
+        # sigma in that width, a linear N_box and a 5 x 5 RoI of one bilinear sample per bin
+        # cuts that below a tenth (tools/analysis_tools/get_flops.py --shape 128 128); it was
+        # judged against the 256-d stage on the study's datasets (its report, "Stage width").
+        hidden_dims=128,
+        sigma_in_hidden=True,
+        linear_reg=True,
         roi_extractor=dict(
             type='SingleRoIExtractor',
-            roi_layer=dict(type='RoIAlign', output_size=7, sampling_ratio=2),
+            roi_layer=dict(type='RoIAlign', output_size=5, sampling_ratio=1),
             out_channels=64,
             featmap_strides=[4, 8, 16, 32]),
         glimpse_scales=(3.0, 2.0, 1.5, 1.0),

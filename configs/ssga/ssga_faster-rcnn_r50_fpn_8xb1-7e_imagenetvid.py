@@ -10,5 +10,15 @@ model = dict(
         roi_head=dict(bbox_head=dict(num_classes=30))),
     adapter=dict(num_objects=300),  # refine the top-300 proposals, not all 1000
     ssga_head=dict(
-        hidden_dims=256,  # aggregate the 1024-d RoI embeddings in 256-d: ~1 GFLOP a stage
-        roi_extractor=dict(featmap_strides=[4, 8, 16, 32])))
+        # The lean stage of the ToyVID study: the 1024-d RoI embeddings are aggregated in
+        # 256-d, sigma works in that width and N_box is one linear layer like the base's own
+        # fc_reg, so that 4 stages add a small share of the detector's weights; a 5 x 5 RoI
+        # with one bilinear sample per bin reads 8x fewer points than 7 x 7 with 2 x 2, the
+        # stage's largest cost on CPU (tools/analysis_tools/benchmark.py --breakdown).
+        hidden_dims=256,
+        sigma_in_hidden=True,
+        ffn_ratio=2,
+        linear_reg=True,
+        roi_extractor=dict(
+            roi_layer=dict(output_size=5, sampling_ratio=1),
+            featmap_strides=[4, 8, 16, 32])))

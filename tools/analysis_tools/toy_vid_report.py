@@ -114,8 +114,8 @@ def speed_section(bench: dict) -> list:
     ratio = lambda r: r['matched_latency_ratio'] or r['latency_ratio']  # noqa: E731
     out = ['### Speed', '',
            f'Online, batch 1, data loading excluded, {bench.get("num_frames", "the")} val '
-           f'frames, on {bench["device"]}; each row timed side by side with the base detector in one run '
-           f'(same frames, interleaved).', '',
+           f'frames, on {bench["device"]}; each row timed side by side with the base detector '
+           f'in one run (same frames, interleaved).', '',
            table(['delta', 'mean stages', 'ms / frame', 'latency / base'],
                  [[r['delta'], two(r['stages']), f'{1e3 * r["seconds"]:.1f}',
                    f'{ratio(r):.2f}x'] for r in rows]), '']
@@ -537,6 +537,20 @@ def write_report(study_dir: str) -> str:
                    for label, run in (('B_{i-1} labels, grouped conv', 'ssga4_all'),
                                       ('proposal labels', 'rois_labels_all'),
                                       ('base box head features', 'base_head_all'))]),
+            '']
+
+    # 8. The lean stage against the paper's width
+    out += ['## 8. Stage width', '',
+            'The shipped stage aggregates in 128-d with sigma in that width, a linear N_box and '
+            'a 5 x 5 RoI of one bilinear sample per bin; the wide one is the paper\'s form at the '
+            'embedding width (256-d, sigma on the combined embedding, an MLP N_box, 7 x 7 RoI '
+            'of 2 x 2 samples).', '',
+            table(['stage', 'mAP', 'AP50', 'AP50 degraded', 'AP50 clean'],
+                  [[label, runs.metric(run), runs.metric(run, 'bbox_mAP_50'),
+                    runs.metric(run, 'bbox_mAP_50', 'degraded'),
+                    runs.metric(run, 'bbox_mAP_50', 'clean')]
+                   for label, run in (('lean (shipped)', 'ssga4_all'),
+                                      ('wide', 'wide_stage_all'))]),
             '']
     out += peers_section(runs, study_dir)
     return _write(study_dir, out)
