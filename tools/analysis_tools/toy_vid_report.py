@@ -530,13 +530,9 @@ def write_report(study_dir: str) -> str:
             'stage_targets=rois`); the neighbour\'s RoI reaches a stage through its own grouped '
             'conv (REGO, the default) or embedded by the base\'s frozen box head (`model.'
             'ssga_head.local_features=base_head`).', '',
-            table(['variant', 'mAP', 'AP50', 'AP50 degraded', 'AP50 clean'],
-                  [[label, runs.metric(run), runs.metric(run, 'bbox_mAP_50'),
-                    runs.metric(run, 'bbox_mAP_50', 'degraded'),
-                    runs.metric(run, 'bbox_mAP_50', 'clean')]
-                   for label, run in (('B_{i-1} labels, grouped conv', 'ssga4_all'),
-                                      ('proposal labels', 'rois_labels_all'),
-                                      ('base box head features', 'base_head_all'))]),
+            variants_table(runs, 'variant', (('B_{i-1} labels, grouped conv', 'ssga4_all'),
+                                             ('proposal labels', 'rois_labels_all'),
+                                             ('base box head features', 'base_head_all'))),
             '']
 
     # 8. The lean stage against the paper's width
@@ -545,15 +541,18 @@ def write_report(study_dir: str) -> str:
             'a 5 x 5 RoI of one bilinear sample per bin; the wide one is the paper\'s form at the '
             'embedding width (256-d, sigma on the combined embedding, an MLP N_box, 7 x 7 RoI '
             'of 2 x 2 samples).', '',
-            table(['stage', 'mAP', 'AP50', 'AP50 degraded', 'AP50 clean'],
-                  [[label, runs.metric(run), runs.metric(run, 'bbox_mAP_50'),
-                    runs.metric(run, 'bbox_mAP_50', 'degraded'),
-                    runs.metric(run, 'bbox_mAP_50', 'clean')]
-                   for label, run in (('lean (shipped)', 'ssga4_all'),
-                                      ('wide', 'wide_stage_all'))]),
+            variants_table(runs, 'stage', (('lean (shipped)', 'ssga4_all'),
+                                           ('wide', 'wide_stage_all'))),
             '']
     out += peers_section(runs, study_dir)
     return _write(study_dir, out)
+
+
+def variants_table(runs: Runs, kind: str, labelled_runs) -> str:
+    """mAP and AP50 all / degraded / clean of (label, run) pairs."""
+    return table([kind, 'mAP', 'AP50', 'AP50 degraded', 'AP50 clean'],
+                 [[label, runs.metric(run)] + [runs.metric(run, 'bbox_mAP_50', s) for s in SUBSETS]
+                  for label, run in labelled_runs])
 
 
 def _write(study_dir: str, lines: list) -> str:
