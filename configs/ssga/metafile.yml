@@ -66,11 +66,11 @@ Models:
   - Task: Video Object Detection
     Dataset: ToyVID
     Metrics:
-      box AP: 15.5
-      box AP@0.5: 30.1
-      box AP@0.5 (degraded frames): 21.2
-      box AP@0.5 (clean frames): 34.4
-      VID AP@0.5: 30.2
+      box AP: 20.6
+      box AP@0.5: 32.6
+      box AP@0.5 (degraded frames): 25.2
+      box AP@0.5 (clean frames): 36.4
+      VID AP@0.5: 33.0
   Weights: not released
 - Name: ssga_faster-rcnn_r50_fpn_8xb1-7e_imagenetvid
   In Collection: SSGA-Net
