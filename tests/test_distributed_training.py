@@ -26,16 +26,19 @@ ITERS = 3
 HELD_EQUAL = [
     'train_dataloader.dataset.pipeline.0.sampling=nearest',  # references: not random.sample
     'train_dataloader.dataset.pipeline.1.transforms.3.prob=0.0',  # RandomFlip off
-    # stage targets: IoU 0.3 so that a random base has positives (loss_bbox > 0), and
+    # stage targets: IoU 0.3, and every GT's best-overlapping object positive, so that a
+    # random base has positives (loss_bbox > 0) whatever its draws (they change with the
+    # head's size: the base is initialised after the whole model is built), and
     # pos_fraction 1 so that RandomSampler keeps every object (128 >= 100 per image)
     # instead of drawing from each process's own torch generator
-    *(f'model.detector.train_cfg.rcnn.assigner.{k}=0.3'
-      for k in ('pos_iou_thr', 'neg_iou_thr', 'min_pos_iou')),
+    *(f'model.detector.train_cfg.rcnn.assigner.{k}=0.3' for k in ('pos_iou_thr', 'neg_iou_thr')),
+    'model.detector.train_cfg.rcnn.assigner.min_pos_iou=0.01',
+    'model.detector.train_cfg.rcnn.assigner.match_low_quality=True',
     'model.detector.train_cfg.rcnn.sampler.pos_fraction=1.0',
     'param_scheduler=[]',  # constant lr 5e-4: the warm-up's 5e-6 would move nothing
 ]
-LOSS_RTOL = 1e-5  # measured: at most 4.8e-7 on a loss of 6.8 (1.5e-7 relative)
-WEIGHT_ATOL = 1e-5  # measured: at most 6.4e-7, while 3 steps move the weights by 1.5e-3
+LOSS_RTOL = 1e-5  # float32 sums in another order differ by ~1e-7 relative
+WEIGHT_ATOL = 1e-5  # while 3 steps at lr 5e-4 move the weights by ~1.5e-3
 
 
 @HOOKS.register_module(force=True)
@@ -95,28 +98,26 @@ def test_two_gloo_processes_train_as_one_on_the_same_global_batch(tmp_path):
       seed 0, so rank 1 repeats rank 0's draws for its samples where the single process
       draws on;
     - the model's draws: the stage targets' RandomSampler keeps every object
-      (``pos_fraction=1``; IoU 0.3 gives the random base positives, so loss_bbox is
-      compared too). The frozen base runs in eval mode (BN with running statistics), so an
+      (``pos_fraction=1``; IoU 0.3 and each GT's best match give the random base positives,
+      so loss_bbox is compared too). The frozen base runs in eval mode (BN with running statistics), so an
       image's objects do not depend on the batch; the trainable weights start equal
       (asserted; DDP also broadcasts rank 0's);
     - the lr: constant 5e-4 (no warm-up from 5e-6), so 3 steps move weights by 1.5e-3.
 
-    What differs, measured: the losses are per rank. mmengine's ``parse_losses`` does not
-    all-reduce, so the dist run's log (scalars.json) holds rank 0's loss on its 2 samples
-    (7.135 against 6.837 on the 4 at iteration 1). The bbox head averages loss_cls and
-    loss_bbox over the rank's own sampled RoIs (avg_factor = sampled RoIs, not positives:
-    rank 0's s1.loss_bbox is 0.174 and rank 1's 0.034 at iteration 1), and DDP averages
-    the ranks' gradients. That equals one process's mean over the global batch because
-    every image has the same number of sampled RoIs (its 100 objects, 200 per rank: s1.acc
-    is 4.0 and 29.0, i.e. 8 and 58 of 200, against 16.5, 66 of 400). With unequal counts
+    What differs: the losses are per rank. mmengine's ``parse_losses`` does not
+    all-reduce, so the dist run's log (scalars.json) holds rank 0's loss on its 2 samples.
+    The bbox head averages loss_cls and loss_bbox over the rank's own sampled RoIs
+    (avg_factor = sampled RoIs, not positives), and DDP averages the ranks' gradients.
+    That equals one process's mean over the global batch because every image has the same
+    number of sampled RoIs (its 100 objects, 200 per rank). With unequal counts
     (a base that keeps fewer than ``num_objects`` objects after NMS on some images), DDP's
     equal-weight average of the per-rank means would not be the mean over all RoIs, and
     the losses and gradients would differ.
     So per iteration and per key, the mean of the 2 ranks' losses equals the single
-    process's within 4.8e-7 (1.5e-7 relative: float32 sums in another order), hence
-    ``LOSS_RTOL`` = 1e-5; the gradient norm (logged after the all-reduce) measured equal.
-    The final weights agree within 6.4e-7, hence ``WEIGHT_ATOL`` = 1e-5: the largest is a
-    zero-initialised weight that moved by 1.1e-3, as AdamW divides each step by the
+    process's up to float32 sums in another order, hence ``LOSS_RTOL`` = 1e-5; the gradient
+    norm (logged after the all-reduce) likewise. The final weights agree within
+    ``WEIGHT_ATOL`` = 1e-5: the largest difference is in a zero-initialised weight, as
+    AdamW divides each step by the
     gradient's running RMS and so turns a float32 difference in a small gradient into a
     relative difference of its step. The frozen base stays bit for bit equal.
     """
