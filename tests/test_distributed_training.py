@@ -99,8 +99,9 @@ def test_two_gloo_processes_train_as_one_on_the_same_global_batch(tmp_path):
       draws on;
     - the model's draws: the stage targets' RandomSampler keeps every object
       (``pos_fraction=1``; IoU 0.3 and each GT's best match give the random base positives,
-      so loss_bbox is compared too). The frozen base runs in eval mode (BN with running statistics), so an
-      image's objects do not depend on the batch; the trainable weights start equal
+      so loss_bbox is compared too). The frozen base runs in eval mode (BN with running
+      statistics), so an image's objects do not depend on the batch; the trainable weights
+      start equal
       (asserted; DDP also broadcasts rank 0's);
     - the lr: constant 5e-4 (no warm-up from 5e-6), so 3 steps move weights by 1.5e-3.
 
