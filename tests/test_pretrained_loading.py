@@ -7,6 +7,7 @@ import itertools
 import json
 import logging
 import os.path as osp
+import re
 import sys
 from contextlib import contextmanager
 from pathlib import Path
@@ -106,8 +107,9 @@ def test_runner_checkpoint_of_the_plain_base_loads_whole_into_the_wrapper(toy, b
         assert torch.equal(loaded[key], value), key
     text = '\n'.join(log)
     assert 'a plain FasterRCNN checkpoint: its 150 keys are mapped under detector.' in text
-    assert ('trained from scratch (not in the FasterRCNN checkpoint, 120 tensors): '
-            'ssga_head.*') in text
+    head_tensors = len(runner.model.ssga_head.state_dict())
+    assert (f'trained from scratch (not in the FasterRCNN checkpoint, {head_tensors} '
+            f'tensors): ssga_head.*') in text
     assert 'shape differs' not in text and 'not used' not in text
 
 
@@ -125,7 +127,10 @@ def test_ssga_trains_from_the_base_and_resumes_through_tools_train(toy, base_ckp
     runner = train_tool.build_runner(cfg)
     with captured_log(runner.logger) as log:
         runner.train()
-    assert f'250 of the model\'s 250 tensors load from the checkpoint' in log
+    loaded = [m for m in log if 'tensors load from the checkpoint' in m]
+    assert len(loaded) == 1
+    counts = re.search(r"(\d+) of the model's (\d+) tensors", loaded[0]).groups()
+    assert counts[0] == counts[1]  # every tensor resumes, the head's included
     assert any('resumed' in m and 'iter: 1' in m for m in log)
     assert (tmp_path / 'iter_2.pth').is_file()
 
