@@ -164,11 +164,13 @@ class Study:
         path = osp.join(self.out, variant, 'last_checkpoint')
         return open(path).read().strip() if osp.exists(path) else ''
 
-    def train(self, variant: str, threads: int) -> None:
+    def train(self, variant: str, threads: int = 1) -> None:
+        """Train ``variant`` (after its dataset's base, which the variants share) with
+        ``threads`` torch threads; the base always with ``base_threads``."""
         if variant != 'base':
-            self.train('base', self.base_threads)  # the variants of one dataset share it
+            self.train('base')
         with self.base_lock if variant == 'base' else contextlib.nullcontext():
-            self._train(variant, threads)
+            self._train(variant, self.base_threads if variant == 'base' else threads)
 
     def _train(self, variant: str, threads: int) -> None:
         if self.checkpoint(variant):
@@ -212,7 +214,7 @@ class Study:
             by_variant.setdefault(run[1], []).append(run)
 
         def variant_job(variant):
-            self.train(variant, threads=self.base_threads if variant == 'base' else 1)
+            self.train(variant)
             for run in by_variant[variant]:
                 self.test(*run, threads=1)
 
@@ -355,7 +357,7 @@ def benchmark_peer(study: 'Study', run: str) -> None:
 def peers_job(study: 'Study') -> None:
     """The peers that need no SSGA checkpoint: train the SELSA variants, score them and the
     rescored base (the rescored SSGA waits for SSGA: ``peers_after_ssga``)."""
-    study.train('base', threads=1)
+    study.train('base')
     for name in PEER_TRAININGS:
         train_peer(study, name, threads=1)
     for run, (_, model, _, _) in PEER_RUNS.items():

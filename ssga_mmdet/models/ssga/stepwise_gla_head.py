@@ -208,6 +208,7 @@ class StepwiseGLAHead(BaseModule):
             embeds, boxes, logits = frame.embeds, frame.boxes, frame.logits
             boxes_xyxy = frame.boxes_xyxy  # B_0 in pixels, as the adapter gives it
             prev_probs = prev_scores = None  # of stage i - 1, kept for the stop criterion
+            weighted = self.stop_on != 'scores'  # the stop weighs objects by their scores
             outputs = []
             for i, neighbour in enumerate(neighbours):
                 if len(neighbour.feats) < self.num_levels:
@@ -234,7 +235,6 @@ class StepwiseGLAHead(BaseModule):
                         embeds, logits = new_embeds, new_logits
                         continue
                     with record_function(STOP):
-                        weighted = self.stop_on != 'scores'  # by the objects' scores
                         if i == 0:
                             prev_scores = adapter.scores(logits) if weighted else None
                             if self.stop_on != 'embeds':
