@@ -15,7 +15,8 @@ from mmdet.structures import DetDataSample
 from mmdet.structures.bbox import bbox_overlaps
 
 import ssga_mmdet  # noqa: F401
-from ssga_mmdet.models.ssga.global_local_stage import GlobalLocalStage, RoIProjection
+from ssga_mmdet.models.ssga.global_local_stage import (GlobalLocalStage, RoIProjection,
+                                                       cross_attention)
 from ssga_mmdet.models.ssga.roi_sampler import GatherRoIAlign, one_pixel_table, pixel_table
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -83,6 +84,31 @@ def test_roi_projection_is_the_grouped_conv_with_the_same_parameters():
     torch.testing.assert_close(proj(x), conv(x), atol=1e-5, rtol=1e-5)
     bigger = torch.randn(2, 64, 9, 9)  # not S x S: the convolution itself
     torch.testing.assert_close(proj(bigger), conv(bigger))
+
+
+def test_cross_attention_is_the_modules_own_with_the_same_parameters():
+    torch.manual_seed(0)
+    attn = torch.nn.MultiheadAttention(64, 8, batch_first=True).eval()
+    query, memory = torch.randn(3, 20, 64), torch.randn(3, 30, 64)
+    padding = torch.zeros(3, 30, dtype=torch.bool)
+    padding[1, 12:] = True  # an image whose last keys only pad the batch
+    for mask in (None, padding):
+        expected = attn(query, memory, memory, key_padding_mask=mask, need_weights=False)[0]
+        torch.testing.assert_close(cross_attention(attn, query, memory, mask), expected)
+    # gradients reach the same parameters
+    cross_attention(attn, query, memory, padding).sum().backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in attn.parameters())
+
+
+def test_stage_logits_are_the_base_classifier_plus_the_stage_correction():
+    torch.manual_seed(0)
+    stage = GlobalLocalStage(32, 16, 8, 3, 4, cls_out_channels=5)
+    for p in stage.parameters():  # trained-looking: the correction is not zero
+        torch.nn.init.normal_(p, std=0.2)
+    base = torch.nn.Linear(32, 5)
+    embeds, roi_feats = torch.randn(2, 6, 32), torch.randn(12, 8, 3, 3)
+    new_embeds, logits, _ = stage(embeds, roi_feats, base)
+    torch.testing.assert_close(logits, base(new_embeds) + stage.cls(new_embeds))
 
 
 def build(num_stages=2, **head):

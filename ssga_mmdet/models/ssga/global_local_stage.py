@@ -19,6 +19,7 @@ loaded): training starts from the base detector's accuracy instead of from noise
 from typing import Optional
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.profiler import record_function
 
@@ -49,6 +50,25 @@ class RoIProjection(nn.Conv2d):
         else:
             out = torch.baddbmm(self.bias.view(g, 1, -1), x, weight)  # (g, M, H/g)
         return out.transpose(0, 1).reshape(m, self.out_channels, 1, 1)
+
+
+def cross_attention(attn: nn.MultiheadAttention, query: Tensor, memory: Tensor,
+                    padding: Optional[Tensor] = None) -> Tensor:
+    """``attn(query, memory, memory, key_padding_mask=padding, need_weights=False)[0]`` for a
+    batch-first module with packed projections, in a handful of ops: its generic path (no
+    fast path for cross-attention) spends more of a small stage's time checking and
+    reshaping than computing. The same parameters, so checkpoints load unchanged.
+    query (B, N, H), memory (B, M, H), padding (B, M) True for keys to leave out."""
+    b, n, h = query.shape
+    heads = attn.num_heads
+    w, bias = attn.in_proj_weight, attn.in_proj_bias
+    q = F.linear(query, w[:h], bias[:h]).view(b, n, heads, -1).transpose(1, 2)
+    k, v = F.linear(memory, w[h:], bias[h:]).view(b, -1, 2, heads, h // heads).permute(
+        2, 0, 3, 1, 4)  # 2 x (B, heads, M, H/heads)
+    mask = None if padding is None else ~padding[:, None, None, :]  # True: attend
+    out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask,
+                                         dropout_p=attn.dropout if attn.training else 0.0)
+    return attn.out_proj(out.transpose(1, 2).reshape(b, n, h))
 
 
 class GlobalLocalStage(nn.Module):
@@ -138,8 +158,7 @@ class GlobalLocalStage(nn.Module):
                     padding = None
                 else:  # an image with no object at all keeps its keys (else: no softmax)
                     padding = padding & ~padding.all(1, keepdim=True)
-            attended, _ = self.cross_attn(local, glob, glob, key_padding_mask=padding,
-                                          need_weights=False)
+            attended = cross_attention(self.cross_attn, local, glob, padding)
             attended = self.attn_norm(local + attended)  # M(L_i, G_i), (B, N, H)
         with record_function(SIGMA):
             if self.sigma_in_hidden:
@@ -148,4 +167,8 @@ class GlobalLocalStage(nn.Module):
                 x = embeds + self.combine(attended)  # G: residual combine with dE_{i-1}
                 x = x + self.ffn(x)  # sigma
         with record_function(HEADS):
-            return x, base_classifier(x) + self.cls(x), self.reg(x)
+            # base_classifier(x) + self.cls(x) as one product (the same sum, one matmul less)
+            bias = self.cls.bias if base_classifier.bias is None else (
+                base_classifier.bias + self.cls.bias)
+            logits = F.linear(x, base_classifier.weight + self.cls.weight, bias)
+            return x, logits, self.reg(x)
