@@ -108,3 +108,26 @@ def test_plain_mmdet_checkpoint_of_the_base_detector_loads_into_the_wrapper(tmp_
     save_checkpoint(unrelated.state_dict(), str(tmp_path / 'unrelated.pth'))
     with pytest.raises(KeyError, match='backbone/neck weights'):
         load_checkpoint(MODELS.build(cfg.model), str(tmp_path / 'unrelated.pth'))
+
+
+def test_toy_video_clips_share_one_colour_jitter():
+    """The SSGA finetune sees the base detector's colour jitter, drawn once per clip: a
+    reference frame whose colours differ from its key frame's would teach the stages a
+    colour change no real video shows."""
+    from mmcv.transforms import Compose
+    cfg = Config.fromfile(osp.join(ROOT, 'configs/_base_/datasets/toy_vid.py'))
+    broadcaster = dict(cfg.train_pipeline[1])
+    loaders = ('LoadImageFromFile', 'LoadTrackAnnotations')
+    broadcaster['transforms'] = [t for t in broadcaster['transforms'] if t['type'] not in loaders]
+    assert any(t['type'] == 'PhotoMetricDistortion' for t in broadcaster['transforms'])
+    clip = Compose([broadcaster])
+    image = np.random.default_rng(0).integers(0, 256, (128, 128, 3), dtype=np.uint8)
+    changed = 0
+    for _ in range(5):
+        out = clip(dict(img=[image.copy() for _ in range(5)], img_shape=[(128, 128)] * 5,
+                        ori_shape=[(128, 128)] * 5,
+                        gt_bboxes=[np.zeros((0, 4), np.float32)] * 5))
+        for other in out['img'][1:]:
+            np.testing.assert_array_equal(other, out['img'][0])
+        changed += not np.array_equal(out['img'][0], image)
+    assert changed  # the jitter ran

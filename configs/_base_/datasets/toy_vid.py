@@ -21,6 +21,9 @@ train_pipeline = [
              dict(type='LoadTrackAnnotations'),
              dict(type='Resize', scale=img_scale, keep_ratio=True),
              dict(type='RandomFlip', prob=0.5),
+             # the base detector's colour jitter (toy_vid_frames.py says why), one draw per
+             # clip: a video keeps its colours, so key frame and references share it
+             dict(type='PhotoMetricDistortion', hue_delta=90),
          ]),
     dict(type='PackTrackInputs', meta_keys=('degraded', 'degradation'))
 ]
