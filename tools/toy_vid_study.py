@@ -74,12 +74,14 @@ VARIANTS = {
     'random': ('random order', order_options('random')),
     'matched': ('matched RoIs', ['model.ssga_head.roi_source=matched']),
     'rois_labels': ('stage labels from the proposals', ['model.adapter.stage_targets=rois']),
-    'base_head': ('local features by the base box head',
-                  ['model.ssga_head.local_features=base_head']),
-    'wide_stage': ('the paper\'s stage width: 256-d, sigma on the combined embedding, MLP N_box, '
-                   '7 x 7 RoI of 2 x 2 samples',
+    'roi_conv': ('local features by a grouped conv of a 5 x 5 RoI of one sample per bin (REGO\'s)',
+                 ['model.ssga_head.local_features=roi_conv',
+                  'model.ssga_head.roi_extractor.roi_layer.output_size=5',
+                  'model.ssga_head.roi_extractor.roi_layer.sampling_ratio=1']),
+    'wide_stage': ('the paper\'s stage: 256-d, sigma on the combined embedding, MLP N_box, '
+                   'grouped conv of a 7 x 7 RoI of 2 x 2 samples',
                    ['model.ssga_head.hidden_dims=256', 'model.ssga_head.sigma_in_hidden=False',
-                    'model.ssga_head.linear_reg=False',
+                    'model.ssga_head.linear_reg=False', 'model.ssga_head.local_features=roi_conv',
                     'model.ssga_head.roi_extractor.roi_layer.output_size=7',
                     'model.ssga_head.roi_extractor.roi_layer.sampling_ratio=2']),
 }
@@ -218,7 +220,7 @@ class Study:
             for run in by_variant[variant]:
                 self.test(*run, threads=1)
 
-        longest = ['ssga8', 'ssga4', 'matched', 'wide_stage', 'base_head']  # then the rest
+        longest = ['ssga8', 'ssga4', 'matched', 'wide_stage', 'roi_conv']  # then the rest
         order = longest + [v for v in by_variant if v not in longest and v != 'base'] + ['base']
         chains = [lambda v=v: variant_job(v) for v in order if v in by_variant]
         if 'peers' in self.parts:

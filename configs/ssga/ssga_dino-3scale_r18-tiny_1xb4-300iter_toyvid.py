@@ -1,9 +1,13 @@
 # SSGA finetune of the ToyVID DINO base detector (step 2 of the two-step recipe): the toy
 # Faster R-CNN's SSGA recipe (4 stages, 300 iterations, base frozen whole) on DINO's 50 queries,
-# sampling RoIs on its three 128-channel levels (strides 8/16/32).
+# sampling RoIs on its three 128-channel levels (strides 8/16/32) through the stage's own grouped
+# conv (a DETR has no box head to embed them with).
 _base_ = ['./ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py']
 
 model = dict(
     detector=dict(config='{{ fileDirname }}/../toy/dino-3scale_r18-tiny_1xb8-4e_toyvid.py'),
     adapter=dict(_delete_=True),  # DETR-family objects are its queries: nothing to pick
-    ssga_head=dict(roi_extractor=dict(out_channels=128, featmap_strides=[8, 16, 32])))
+    ssga_head=dict(
+        local_features='roi_conv',
+        roi_extractor=dict(roi_layer=dict(output_size=5, sampling_ratio=1), out_channels=128,
+                           featmap_strides=[8, 16, 32])))

@@ -16,17 +16,22 @@ model = dict(
     ssga_head=dict(
         num_stages=num_stages,
         num_heads=8,
-        # The lean stage. On this tiny base (128 px frames) a 256-d stage of the paper's form
-        # on 100 objects costs about a quarter of the base's FLOPs; aggregating in 128-d with
-        # sigma in that width, a linear N_box and a 5 x 5 RoI of one bilinear sample per bin
-        # cuts that below a tenth (tools/analysis_tools/get_flops.py --shape 128 128); it was
-        # judged against the 256-d stage on the study's datasets (its report, "Stage width").
+        # The lean stage: aggregation in 128-d with sigma in that width and a linear N_box
+        # (tools/analysis_tools/get_flops.py --shape 128 128 counts it). The neighbour's RoI
+        # is embedded by the base's own frozen box head (so it takes the RoI that head reads,
+        # 7 x 7 at 64 channels) rather than by a new grouped conv learnt on the 96 finetune
+        # videos alone: on every study dataset that conv's stages grew more confident on val
+        # frames where they were no more accurate (stage_diagnostics.py), and the base head's
+        # features gained more on degraded frames and lost less on clean ones, at the price
+        # of the head's FCs per stage (the study report's "Stage labels and local features"
+        # and "Speed").
         hidden_dims=128,
         sigma_in_hidden=True,
         linear_reg=True,
+        local_features='base_head',
         roi_extractor=dict(
             type='SingleRoIExtractor',
-            roi_layer=dict(type='RoIAlign', output_size=5, sampling_ratio=1),
+            roi_layer=dict(type='RoIAlign', output_size=7, sampling_ratio=2),
             out_channels=64,
             featmap_strides=[4, 8, 16, 32]),
         glimpse_scales=(3.0, 2.0, 1.5, 1.0),

@@ -527,22 +527,22 @@ def write_report(study_dir: str) -> str:
     out += ['## 7. Stage labels and local features', '',
             'Two-stage stages are labelled on the box they refine, B_{i-1} (Cascade R-CNN, '
             'the default), or on the proposals the base classified (`model.adapter.'
-            'stage_targets=rois`); the neighbour\'s RoI reaches a stage through its own grouped '
-            'conv (REGO, the default) or embedded by the base\'s frozen box head (`model.'
-            'ssga_head.local_features=base_head`).', '',
-            variants_table(runs, 'variant', (('B_{i-1} labels, grouped conv', 'ssga4_all'),
+            'stage_targets=rois`); the neighbour\'s RoI reaches a stage embedded by the base\'s '
+            'frozen box head (the toy config\'s) or through a new grouped conv (REGO\'s, '
+            '`model.ssga_head.local_features=roi_conv`).', '',
+            variants_table(runs, 'variant', (('B_{i-1} labels, base box head (shipped)',
+                                              'ssga4_all'),
                                              ('proposal labels', 'rois_labels_all'),
-                                             ('base box head features', 'base_head_all'))),
+                                             ('grouped conv features', 'roi_conv_all'))),
             '']
 
     # 8. The lean stage against the paper's width
     out += ['## 8. Stage width', '',
-            'The shipped stage aggregates in 128-d with sigma in that width, a linear N_box and '
-            'a 5 x 5 RoI of one bilinear sample per bin; the wide one is the paper\'s form at the '
-            'embedding width (256-d, sigma on the combined embedding, an MLP N_box, 7 x 7 RoI '
-            'of 2 x 2 samples).', '',
+            'The shipped stage aggregates in 128-d with sigma in that width and a linear N_box; '
+            'the paper\'s is at the embedding width (256-d, sigma on the combined embedding, '
+            'an MLP N_box) and reads a grouped conv of a 7 x 7 RoI of 2 x 2 samples.', '',
             variants_table(runs, 'stage', (('lean (shipped)', 'ssga4_all'),
-                                           ('wide', 'wide_stage_all'))),
+                                           ('the paper\'s', 'wide_stage_all'))),
             '']
     out += peers_section(runs, study_dir)
     return _write(study_dir, out)
