@@ -66,11 +66,11 @@ Models:
   - Task: Video Object Detection
     Dataset: ToyVID
     Metrics:
-      box AP: 20.6
-      box AP@0.5: 32.6
-      box AP@0.5 (degraded frames): 25.2
-      box AP@0.5 (clean frames): 36.4
-      VID AP@0.5: 33.0
+      box AP: 24.3
+      box AP@0.5: 36.9
+      box AP@0.5 (degraded frames): 29.0
+      box AP@0.5 (clean frames): 40.8
+      VID AP@0.5: 37.3
   Weights: not released
 - Name: ssga_faster-rcnn_r50_fpn_8xb1-7e_imagenetvid
   In Collection: SSGA-Net
