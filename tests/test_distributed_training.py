@@ -129,7 +129,13 @@ def test_two_gloo_processes_train_as_one_on_the_same_global_batch(tmp_path):
         f"_base_ = ['{SSGA_CFG}']\n"
         "custom_imports = dict(imports=['ssga_mmdet', 'test_distributed_training'], "
         "allow_failed_imports=False)\n"
-        "custom_hooks = [dict(type='DynamicStopHook'), dict(type='RankRecorder')]\n")
+        "custom_hooks = [dict(type='DynamicStopHook'), dict(type='RankRecorder')]\n"
+        # no colour jitter: its draws (channel swaps included) come from each process's numpy
+        # state, and it has no off switch as RandomFlip has (HELD_EQUAL)
+        "train_pipeline = [dict(p, transforms=[t for t in p['transforms'] "
+        "if t['type'] != 'PhotoMetricDistortion']) if p['type'] == 'TransformBroadcaster' "
+        "else p for p in _base_.train_pipeline]\n"
+        "train_dataloader = dict(dataset=dict(pipeline=train_pipeline))\n")
     # 2 val videos: TrackImgSampler wants a video per rank (the val loader is built, not run)
     opts = [*data_options(root), f'train_cfg.max_iters={ITERS}', 'train_cfg.val_begin=1000',
             f'default_hooks.checkpoint.interval={ITERS}',
