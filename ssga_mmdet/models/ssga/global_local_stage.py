@@ -168,7 +168,6 @@ class GlobalLocalStage(nn.Module):
                 x = x + self.ffn(x)  # sigma
         with record_function(HEADS):
             # base_classifier(x) + self.cls(x) as one product (the same sum, one matmul less)
-            bias = self.cls.bias if base_classifier.bias is None else (
-                base_classifier.bias + self.cls.bias)
-            logits = F.linear(x, base_classifier.weight + self.cls.weight, bias)
+            logits = F.linear(x, base_classifier.weight + self.cls.weight,
+                              base_classifier.bias + self.cls.bias)
             return x, logits, self.reg(x)
