@@ -36,7 +36,7 @@ from mmdet.utils import setup_cache_size_limit_of_dynamo
 
 sys.path.insert(0, osp.dirname(osp.abspath(__file__)))
 from train import (add_common_args, build_runner, check_local_checkpoint,  # noqa: E402
-                   load_config)
+                   close_distributed, load_config)
 
 PREFIX_METRICS = ('VIDMetric', 'CocoMetric')  # metrics whose outfile_prefix test.py fills
 
@@ -176,4 +176,7 @@ def main(argv=None):
 
 
 if __name__ == '__main__':
-    main()
+    try:
+        main()
+    finally:
+        close_distributed()

@@ -106,6 +106,14 @@ def setup_cpu_distributed(cfg: Config) -> None:
               f'rank {dist.get_rank()} of {dist.get_world_size()}', logger='current')
 
 
+def close_distributed() -> None:
+    """Leave the process group before the process exits: a gloo run that exits with it open
+    can abort while its threads are torn down ("terminate called without an active
+    exception"), after its work is done."""
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        torch.distributed.destroy_process_group()
+
+
 def check_local_checkpoint(path) -> None:
     """A truncated, corrupt or refused (non-allow-listed pickle) local checkpoint fails
     here with a message naming the file (torch's name none); URLs are left to mmengine."""
@@ -151,4 +159,7 @@ def main(argv=None):
 
 
 if __name__ == '__main__':
-    main()
+    try:
+        main()
+    finally:
+        close_distributed()
