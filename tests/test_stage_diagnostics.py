@@ -56,6 +56,31 @@ def test_class_split_and_background():
     assert s1['ap50'] == pytest.approx(5 / 12)
 
 
+def test_objectness_and_class_split_swapped_with_the_base():
+    """One GT of class 0 and one background object: the base is sure of the class but not
+    of the object, the stage the other way round; the swaps combine them."""
+    gts = {1: gt([GT_BOX], [0], False)}
+    moved = [11., 11., 31., 31.]  # the stage's boxes
+    rec = record(1, probs=[[[.3, .1], [.1, .1]], [[.36, .54], [.05, .05]]],
+                 boxes=[[GT_BOX, BG_BOX], [moved, BG_BOX]])
+    (names, [swapped]) = sd.objectness_swaps([rec])
+    assert names == ['s1 obj, base split', 'base obj, s1 split']
+    # s1 objectness .9 / .1 with the base split .75 / .25 and .5 / .5
+    np.testing.assert_allclose(swapped['probs'][1], [[.675, .225], [.05, .05]])
+    # base objectness .4 / .2 with s1's split .4 / .6 and .5 / .5
+    np.testing.assert_allclose(swapped['probs'][2], [[.16, .24], [.1, .1]])
+    assert all(np.array_equal(b, rec['boxes'][1]) for b in swapped['boxes'][1:])
+    summary = sd.summarize([rec], gts, 2, swaps=True)
+    rows = summary['clean']
+    assert list(rows) == ['base', 's1', 's1 obj, base split', 'base obj, s1 split']
+    assert rows['s1']['acc'] == 0.0 and rows['s1 obj, base split']['acc'] == 1.0
+    assert rows['s1 obj, base split']['p_gt'] == pytest.approx(.675)
+    assert rows['base obj, s1 split']['bg_max'] == pytest.approx(.1)
+    assert 'degraded' not in summary and 's1 obj, base split' not in sd.summarize(
+        [rec], gts, 2)['all']
+    assert 'base obj, s1 split' in sd.format_table(summary)
+
+
 def test_objects_between_the_thresholds_are_neither():
     gts = {1: gt([GT_BOX], [0])}
     half = [10., 10., 30., 40.]  # IoU 400 / 600 = 0.67 -> fg; [10, 10, 30, 60]: 0.4 -> neither

@@ -23,6 +23,12 @@ all / degraded / clean frames (the json's boolean ``degraded`` per image):
   sum of the precision at each TP / #GT, mean over classes with GT). It is not COCO's
   interpolated AP (nor VIDMetric's): compare it between stages, not with reported numbers.
 
+For a softmax head with a background class (two-stage) a last stage's probabilities factor
+into objectness (the sum of its foreground probabilities, 1 - background) times a class split
+(the probabilities over that sum); two more rows swap one factor for the base's, on the last
+stage's boxes: ``sL obj, base split`` and ``base obj, sL split``. They tell whether a stage's
+change of AP50* comes from what it says is an object or from which class it picks.
+
 ``--ann-file`` (absolute, or relative to the working directory or to ``--data-root``) and
 ``--data-root`` override ``test_dataloader.dataset``; ``--max-videos N`` keeps N videos spread
 evenly over the split (for the train split).
@@ -158,24 +164,45 @@ def average_precision(dets: Sequence[Tuple[float, object, np.ndarray]],
     return ap / num_gt
 
 
+def objectness_swaps(records: Sequence[dict]) -> Tuple[List[str], List[dict]]:
+    """Names of the two swapped rows and records whose stages are [base, last stage's
+    objectness x base class split, base objectness x last stage's class split], all on the
+    last stage's boxes (softmax probabilities: the foreground ones sum to at most 1)."""
+    last = stage_names(len(records[0]['probs']) - 1)[-1]
+
+    def factors(p):
+        objectness = p.sum(1, keepdims=True)
+        return objectness, p / np.maximum(objectness, 1e-12)
+    swapped = []
+    for r in records:
+        (obj0, split0), (obj_l, split_l) = factors(r['probs'][0]), factors(r['probs'][-1])
+        swapped.append(dict(r, probs=[r['probs'][0], obj_l * split0, obj0 * split_l],
+                            boxes=[r['boxes'][0], r['boxes'][-1], r['boxes'][-1]]))
+    return [f'{last} obj, base split', f'base obj, {last} split'], swapped
+
+
 def summarize(records: Sequence[dict], gts: Dict[object, dict], num_classes: int,
-              split_names: Sequence[str] = ('all', 'degraded', 'clean')) -> dict:
+              split_names: Sequence[str] = ('all', 'degraded', 'clean'),
+              swaps: bool = False) -> dict:
     """records (``record_frame``'s, all with the same number of stages), gts (``load_gts``)
     -> {split: {stage: metrics}}; a split is left out when it has no frame, degraded/clean
-    when ``degraded`` is unknown."""
+    when ``degraded`` is unknown. With ``swaps`` (softmax heads) also the two rows of
+    ``objectness_swaps``."""
     if not records:
         raise ValueError('no frames recorded')
     names = stage_names(len(records[0]['probs']) - 1)
+    swap_names, swapped = objectness_swaps(records) if swaps else ([], records)
     splits = {}
     for split in split_names:
-        if split == 'all':
-            picked = list(records)
-        else:
-            want = split == 'degraded'
-            picked = [r for r in records if gts[r['img_id']]['degraded'] is want]
-        if picked:
+        want = split == 'degraded'
+        keep = [i for i, r in enumerate(records)
+                if split == 'all' or gts[r['img_id']]['degraded'] is want]
+        if keep:
+            picked, other = [records[i] for i in keep], [swapped[i] for i in keep]
             splits[split] = {name: _stage_metrics(picked, gts, s, num_classes)
                              for s, name in enumerate(names)}
+            splits[split].update({name: _stage_metrics(other, gts, s, num_classes)
+                                  for s, name in enumerate(swap_names, 1)})
     return splits
 
 
@@ -220,9 +247,10 @@ def format_table(summary: dict) -> str:
         first = next(iter(stages.values()))
         lines.append(f'[{split}] {first["num_frames"]} frames, {first["num_fg"]} fg objects '
                      f'(B_0 IoU >= {FG_IOU}), {first["num_bg"]} bg objects (IoU < {BG_IOU})')
-        lines.append(f'  {"stage":<6}{"acc":>8}{"p_gt":>8}{"bg_max":>8}{"AP50*":>8}')
+        width = max(6, *map(len, stages))
+        lines.append(f'  {"stage":<{width}}{"acc":>8}{"p_gt":>8}{"bg_max":>8}{"AP50*":>8}')
         for name, m in stages.items():
-            lines.append(f'  {name:<6}{100 * m["acc"]:>8.2f}{m["p_gt"]:>8.4f}'
+            lines.append(f'  {name:<{width}}{100 * m["acc"]:>8.2f}{m["p_gt"]:>8.4f}'
                          f'{m["bg_max"]:>8.4f}{100 * m["ap50"]:>8.2f}')
     lines.append('acc: % of fg objects whose argmax foreground class is the GT class; p_gt: '
                  'mean GT-class probability (fg); bg_max: mean largest foreground probability '
@@ -336,8 +364,10 @@ def main(argv=None):
     missing = {r['img_id'] for r in records} - set(gts)
     if missing:
         raise SystemExit(f'{len(missing)} recorded frames have no image in {ann_file}')
+    softmax = model.adapter.cls_out_channels == len(classes) + 1  # background column last
     summary = summarize(records, gts, len(classes),
-                        ('all', 'degraded', 'clean') if has_degraded else ('all', ))
+                        ('all', 'degraded', 'clean') if has_degraded else ('all', ),
+                        swaps=softmax)
     print(f'{args.config} | {args.checkpoint} | {ann_file} | '
           f'{len({r["video_id"] for r in records})} videos')
     print(format_table(summary))
