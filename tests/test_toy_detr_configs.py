@@ -1,5 +1,6 @@
 """The ToyVID DETR-family configs (the DINO base detector and SSGA on it) build from their
-files and compute a finite training loss on a tiny batch, on CPU."""
+files, start from what they say (DINO: the toy Faster R-CNN's backbone) and compute a finite
+training loss on a tiny batch, on CPU."""
 import os.path as osp
 
 import pytest
@@ -11,6 +12,7 @@ from mmengine.structures import InstanceData
 
 ROOT = osp.dirname(osp.dirname(osp.abspath(__file__)))
 BASE = osp.join(ROOT, 'configs/toy/dino-3scale_r18-tiny_1xb8-4e_toyvid.py')
+FASTER_RCNN = osp.join(ROOT, 'configs/toy/faster-rcnn_r18-tiny_fpn_1xb8-4e_toyvid.py')
 SSGA = osp.join(ROOT, 'configs/ssga/ssga_dino-3scale_r18-tiny_1xb4-300iter_toyvid.py')
 H = W = 64
 
@@ -26,12 +28,34 @@ def frame_sample(frame_id, img_id=None):
     return sample
 
 
-def build(path):
+def build(path, backbone_checkpoint=None):
     torch.manual_seed(0)
-    model = MODELS.build(Config.fromfile(path).model)
+    cfg = Config.fromfile(path)
+    if backbone_checkpoint is not None:
+        cfg.model.backbone.init_cfg.checkpoint = backbone_checkpoint
+    model = MODELS.build(cfg.model)
     model.init_weights()  # as the Runner does
     model.train()
     return model
+
+
+@pytest.fixture(scope='module')
+def faster_rcnn_checkpoint(tmp_path_factory):
+    """A toy Faster R-CNN checkpoint as tools/train.py writes one (weights under state_dict)."""
+    torch.manual_seed(1)
+    detector = MODELS.build(Config.fromfile(FASTER_RCNN).model)
+    path = str(tmp_path_factory.mktemp('faster_rcnn') / 'epoch_4.pth')
+    torch.save(dict(state_dict=detector.state_dict(), meta=dict()), path)
+    return path, detector
+
+
+def test_toy_dino_starts_from_the_toy_faster_rcnn_backbone(faster_rcnn_checkpoint):
+    path, detector = faster_rcnn_checkpoint
+    dino = build(BASE, path)
+    theirs = detector.backbone.state_dict()
+    mine = dino.backbone.state_dict()
+    assert set(mine) == set(theirs)
+    assert all(torch.equal(mine[k], theirs[k]) for k in mine)
 
 
 def check(losses, expected):
@@ -44,8 +68,8 @@ def check(losses, expected):
     return total
 
 
-def test_toy_dino_trains_a_step():
-    model = build(BASE)
+def test_toy_dino_trains_a_step(faster_rcnn_checkpoint):
+    model = build(BASE, faster_rcnn_checkpoint[0])
     assert model.embed_dims == 128 and model.num_queries == 50
     assert model.num_feature_levels == 3
     losses = model(torch.randn(2, 3, H, W), [frame_sample(0), frame_sample(1)], mode='loss')

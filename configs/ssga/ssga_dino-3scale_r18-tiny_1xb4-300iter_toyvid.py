@@ -5,7 +5,9 @@
 _base_ = ['./ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py']
 
 model = dict(
-    detector=dict(config='{{ fileDirname }}/../toy/dino-3scale_r18-tiny_1xb8-4e_toyvid.py'),
+    # the whole base comes from load_from: its backbone's own start is not read
+    detector=dict(config='{{ fileDirname }}/../toy/dino-3scale_r18-tiny_1xb8-4e_toyvid.py',
+                  backbone=dict(init_cfg=None)),
     adapter=dict(_delete_=True),  # DETR-family objects are its queries: nothing to pick
     ssga_head=dict(
         local_features='roi_conv',

@@ -6,7 +6,11 @@
 # layers with 4 sampling points per level, 128-d (SlimDINO: mmdet's DINO whose decoder's
 # reference-point MLP is sized for any width; mmdet 3.3 builds DINO at 256-d only); 50 queries
 # (a frame holds a handful of objects) and as many denoising queries. The short warm-up and the larger
-# learning rate than DINO's 1e-4 suit training from scratch on small data.
+# learning rate than DINO's 1e-4 suit small data.
+# The backbone starts from the toy Faster R-CNN's, trained on the same ToyVID (its
+# `backbone.` weights; the README's main job leaves that checkpoint at `backbone_checkpoint`,
+# the study passes each dataset's own): DETRs learn slowly from scratch, which is why the
+# paper's start from an ImageNet backbone, and this is the ToyVID counterpart of that.
 # A plain mmdet config (no SSGA): the single-frame base detector.
 _base_ = ['mmdet::_base_/default_runtime.py', '../_base_/datasets/toy_vid_frames.py']
 custom_imports = dict(imports=['ssga_mmdet'], allow_failed_imports=False)
@@ -14,6 +18,7 @@ custom_imports = dict(imports=['ssga_mmdet'], allow_failed_imports=False)
 num_classes = 4
 embed_dims = 128
 num_levels = 3
+backbone_checkpoint = 'work_dirs/toy_demo/base/epoch_4.pth'
 ffn = dict(embed_dims=embed_dims, feedforward_channels=512, ffn_drop=0.0)
 model = dict(
     type='SlimDINO',
@@ -30,7 +35,8 @@ model = dict(
     backbone=dict(
         type='ResNet', depth=18, base_channels=32, num_stages=4, out_indices=(1, 2, 3),
         frozen_stages=-1, norm_cfg=dict(type='BN', requires_grad=True), norm_eval=False,
-        style='pytorch', init_cfg=None),
+        style='pytorch',
+        init_cfg=dict(type='Pretrained', checkpoint=backbone_checkpoint, prefix='backbone.')),
     neck=dict(
         type='ChannelMapper', in_channels=[64, 128, 256], kernel_size=1,
         out_channels=embed_dims, act_cfg=None, norm_cfg=dict(type='GN', num_groups=32),
