@@ -242,3 +242,64 @@ def test_the_ablations_train_and_score_every_variant(tmp_path, monkeypatch):
         job()
     assert set(trained) == {'base', *study.VARIANTS}
     assert sorted(scored) == sorted(run for run, _, _, _ in study.evaluations(full.parts))
+
+
+def test_detr_part_trains_dino_from_the_base_backbone_then_each_finetune(tmp_path, monkeypatch):
+    calls = []
+
+    def fake_run(self, name, cmd, threads):
+        calls.append((name, cmd, threads))
+        work = Path(cmd[cmd.index('--work-dir') + 1])
+        if name.startswith('train_'):
+            work.mkdir(parents=True, exist_ok=True)
+            (work / 'last_checkpoint').write_text(str(work / 'ckpt.pth'))
+        else:
+            fake_runs(work.parent.parent, [work.name], {}, {}, {}, {})
+
+    monkeypatch.setattr(study.Study, 'run', fake_run)
+    one = study.Study(str(tmp_path), str(tmp_path / 'd'), 0, ['headline', 'detr'],
+                      base_threads=2)
+    study.detr_job(one)
+    names = [n for n, _, _ in calls]
+    finetunes = [f'train_dino_ssga4_seed{s}' for s in study.DETR_FINETUNE_SEEDS]
+    assert names[:2 + len(finetunes)] == ['train_base', 'train_dino_base', *finetunes]
+    dino = calls[1][1]
+    assert dino[2] == study.DETR_BASE_CFG and calls[1][2] == 2  # the base's cores
+    assert f'model.backbone.init_cfg.checkpoint={tmp_path}/base/ckpt.pth' in dino
+    for seed, (_, cmd, threads) in zip(study.DETR_FINETUNE_SEEDS, calls[2:]):
+        assert cmd[2] == study.DETR_SSGA_CFG and threads == 1
+        assert f'randomness.seed={seed}' in cmd
+        assert f'load_from={tmp_path}/dino_base/ckpt.pth' in cmd
+    scored = {n for n in names if n.startswith('test_')}
+    assert scored == {f'test_{run}' for run, _, _, _ in study.detr_runs()}
+    single = next(c for n, c, _ in calls if n == 'test_dino_ssga4_seed1_single')
+    assert f'test_evaluator.ann_file={tmp_path}/d/annotations/toy_vid_single.json' in single
+    assert study.DETR_SSGA_CFG in single and 'model.ssga_head.test_cfg.delta=1.0' in single
+    study.detr_job(one)  # everything exists now: nothing runs twice
+    assert len(calls) == len(names)
+
+
+def test_detr_section_per_finetune_seed_with_targets(tmp_path):
+    runs = [run for run, _, _, _ in study.detr_runs()]
+    # seed 0: +6 degraded, -1 clean; seed 1: +4, +1; seed 2: +5, +0.5 (the others 30 / 40)
+    fake_runs(tmp_path, runs,
+              {'dino_base': 10.0, 'dino_ssga4_seed0_all': 16.0, 'dino_ssga4_seed1_all': 14.0,
+               'dino_ssga4_seed2_all': 15.0, 'dino_ssga4_seed0_single': 12.0},
+              {'dino_base': 40.0, 'dino_ssga4_seed0_all': 39.0, 'dino_ssga4_seed1_all': 41.0,
+               'dino_ssga4_seed2_all': 40.5}, {}, {})
+    (tmp_path / 'benchmark_dino.json').write_text(json.dumps(dict(
+        device='cpu', base_fps=20.0,
+        rows=[bench_row(1.0, 4.0, 1.5), bench_row(0.9, 3.0, 1.4), bench_row(-1.0, 1.0, 1.1)])))
+    meta = dict(parts=['headline', 'detr'], detr_finetune_seeds=[0, 1, 2],
+                detr_configs=['dino.py', 'ssga_dino.py'])
+    text = '\n'.join(report.detr_section(report.Runs(str(tmp_path)), str(tmp_path), meta))
+    assert '| 0 | 10.0 | 16.0 | +6.0 | -1.0 |' in text and '| +4.0 |' in text  # past: 16 - 12
+    assert '| mean | 10.0 | 15.0 | +5.0 | +0.2 |' in text
+    assert '| +SSGA - base, AP50 degraded: mean >= +5.0 | +5.0 (lowest +4.0) | yes |' in text
+    assert '| +SSGA - base, AP50 clean: mean >= -0.5 | +0.2 (lowest -1.0) | yes |' in text
+    assert '4 stages 1.50x, delta 0.9 1.40x, 1 stage 1.10x' in text
+    assert report.detr_section(report.Runs(str(tmp_path)), str(tmp_path),
+                               dict(parts=['headline'])) == []
+    (tmp_path / 'test' / 'dino_base' / 'test.leaderboard.json').unlink()
+    missing = '\n'.join(report.detr_section(report.Runs(str(tmp_path)), str(tmp_path), meta))
+    assert 'Not in this study directory: runs dino_base.' in missing

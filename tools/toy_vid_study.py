@@ -2,15 +2,15 @@
 do the paper's ablations hold at small scale? One command, fixed seeds:
 
     python tools/toy_vid_study.py [--work-dir work_dirs/toy_study] [--data data/toy_vid]
-        [--data-seeds 0 1 2] [--parts headline peers ablations] [--jobs 2]
+        [--data-seeds 0 1 2] [--parts headline peers ablations detr] [--jobs 2]
     make study          # every part on dataset 0, the headline on datasets 1 and 2
     make study-quick    # dataset 0, the headline only (base, +SSGA all stages / delta 0.9 /
                         # without past frames, the benchmark)
 
 Dataset ``s`` is ToyVID generated with seed ``s`` (``--data`` for the first one, ``--data`` +
 ``_seed<s>`` for the others); each has its own base training and SSGA finetune, so the
-headline rows come with their spread over datasets. The ablations and peers run on the first
-dataset only, and the report says so. For each dataset the study
+headline rows come with their spread over datasets. The ablations, peers and the DETR-family
+base run on the first dataset only, and the report says so. For each dataset the study
 
 1. generates ToyVID unless its folder holds it;
 2. trains the single-frame base detector once (step 1 of the two-step recipe);
@@ -26,7 +26,10 @@ dataset only, and the report says so. For each dataset the study
 6. (first dataset, part ``peers``) the peers (``PEER_RUNS``): finetunes SELSA (4 past
    frames) on the same base for as many iterations, scores it, the base and SSGA with online
    box rescoring, and times each side by side with its base;
-7. writes ``<work-dir>/report.md`` with its tables and PNG plots (datasets after the first
+7. (first dataset, part ``detr``) a DETR-family base: trains the toy DINO from the Faster
+   R-CNN base's backbone, finetunes SSGA on it (base frozen) under ``DETR_FINETUNE_SEEDS``,
+   scores the headline rows of each and times SSGA side by side with DINO;
+8. writes ``<work-dir>/report.md`` with its tables and PNG plots (datasets after the first
    one live in ``<work-dir>/data_seed<s>/``).
 
 Every step is a subprocess of the project's own tools, exactly as a user runs them, and is
@@ -89,7 +92,7 @@ DELTAS = (0.9, 0.8, 0.7, 0.5)
 TEST_CFG = 'model.ssga_head.test_cfg'  # the one home of delta, max_stages, stop_on
 
 
-PARTS = ('headline', 'peers', 'ablations')
+PARTS = ('headline', 'peers', 'ablations', 'detr')
 # the headline rows, scored on every dataset: the base, +SSGA with every stage, at the
 # default delta, and without any past frame
 HEADLINE = (('base', 'base', [], 'val'), ('ssga4_all', 'ssga4', [f'{TEST_CFG}.delta=1.0'], 'val'),
@@ -225,6 +228,8 @@ class Study:
         chains = [lambda v=v: variant_job(v) for v in order if v in by_variant]
         if 'peers' in self.parts:
             chains.insert(0, lambda: peers_job(self))  # three SELSA trainings: the longest
+        if 'detr' in self.parts:
+            chains.insert(0, lambda: detr_job(self))  # a DINO training, then three finetunes
         return chains
 
     def after_jobs(self) -> None:
@@ -232,6 +237,8 @@ class Study:
         disturb each other's timings)."""
         if 'peers' in self.parts:
             peers_after_ssga(self)
+        if 'detr' in self.parts:
+            detr_benchmark(self)
         bench = osp.join(self.out, 'benchmark.json')
         if not osp.exists(bench):
             self.run('benchmark', [self.py, 'tools/analysis_tools/benchmark.py', SSGA_CFG,
@@ -266,7 +273,9 @@ def main(args) -> None:
         json.dump(dict(device=f'{device}; {os.cpu_count()} CPU cores', minutes=minutes,
                        skipped_steps=[s for st in studies for s in st.skipped],
                        command=' '.join(['python'] + sys.argv), ssga_config=SSGA_CFG,
-                       base_config=BASE_CFG, selsa_config=SELSA_CFG, parts=list(args.parts),
+                       base_config=BASE_CFG, selsa_config=SELSA_CFG,
+                       detr_configs=[DETR_BASE_CFG, DETR_SSGA_CFG],
+                       detr_finetune_seeds=list(DETR_FINETUNE_SEEDS), parts=list(args.parts),
                        data_seeds=list(args.data_seeds),
                        datasets={str(st.data_seed): osp.relpath(st.out, main_study.out)
                                  for st in studies},
@@ -373,6 +382,72 @@ def peers_after_ssga(study: 'Study') -> None:
         test_peer(study, run, threads=1)
     for run in PEER_BENCHMARKS:
         benchmark_peer(study, run)
+
+
+# ------------------------------------------------------------ a DETR-family base: DINO
+DETR_BASE_CFG = 'configs/toy/dino-3scale_r18-tiny_1xb8-4e_toyvid.py'
+DETR_SSGA_CFG = 'configs/ssga/ssga_dino-3scale_r18-tiny_1xb4-300iter_toyvid.py'
+# DINO trains about four times as long as the toy Faster R-CNN: one dataset (the first), and
+# the spread from SSGA finetuned on it under three training seeds
+DETR_FINETUNE_SEEDS = (0, 1, 2)
+
+
+def detr_runs() -> list:
+    """(run name, trained model, test cfg-options, val json) of the DETR part's scorings."""
+    runs = [('dino_base', 'dino_base', [], 'val')]
+    for seed in DETR_FINETUNE_SEEDS:
+        model = f'dino_ssga4_seed{seed}'
+        runs += [(f'{model}_all', model, [f'{TEST_CFG}.delta=1.0'], 'val'),
+                 (f'{model}_d0.9', model, [f'{TEST_CFG}.delta=0.9'], 'val'),
+                 (f'{model}_single', model, [f'{TEST_CFG}.delta=1.0'], 'single')]
+    return runs
+
+
+def detr_job(study: 'Study') -> None:
+    """DINO on the backbone of the dataset's Faster R-CNN base, then SSGA on the frozen DINO
+    once per finetune seed, each scored as the headline scores the Faster R-CNN."""
+    study.train('base')
+    no_val = ['val_cfg=None', 'val_dataloader=None', 'val_evaluator=None']
+    if study.checkpoint('dino_base'):
+        study.skipped.append('train_dino_base')
+    else:
+        study.run('train_dino_base', [
+            study.py, 'tools/train.py', DETR_BASE_CFG, '--work-dir',
+            osp.join(study.out, 'dino_base'), '--cfg-options', *study.data_options(), *no_val,
+            f'model.backbone.init_cfg.checkpoint={study.checkpoint("base")}'],
+            study.base_threads)
+    for seed in DETR_FINETUNE_SEEDS:
+        model = f'dino_ssga4_seed{seed}'
+        if study.checkpoint(model):
+            study.skipped.append(f'train_{model}')
+            continue
+        study.run(f'train_{model}', [
+            study.py, 'tools/train.py', DETR_SSGA_CFG, '--work-dir', osp.join(study.out, model),
+            '--cfg-options', *study.data_options(), *no_val, f'randomness.seed={seed}',
+            f'load_from={study.checkpoint("dino_base")}'], 1)
+    for run, model, options, val in detr_runs():
+        work = osp.join(study.out, 'test', run)
+        if osp.exists(osp.join(work, 'test.leaderboard.json')):
+            study.skipped.append(f'test_{run}')
+            continue
+        cfg = DETR_BASE_CFG if model == 'dino_base' else DETR_SSGA_CFG
+        study.run(f'test_{run}', [
+            study.py, 'tools/test.py', cfg, study.checkpoint(model), '--work-dir', work,
+            '--cfg-options', *study.data_options(val), *options,
+            f'test_evaluator.outfile_prefix={work}/test'], 1)
+
+
+def detr_benchmark(study: 'Study') -> None:
+    """SSGA on DINO (the first finetune seed's model) side by side with the DINO base."""
+    out = osp.join(study.out, 'benchmark_dino.json')
+    if osp.exists(out):
+        study.skipped.append('benchmark_dino')
+        return
+    study.run('benchmark_dino', [
+        study.py, 'tools/analysis_tools/benchmark.py', DETR_SSGA_CFG,
+        study.checkpoint(f'dino_ssga4_seed{DETR_FINETUNE_SEEDS[0]}'), '--num-frames', '200',
+        '--deltas', '1.0', '0.9', '-1.0', '--out-json', out,
+        '--cfg-options', *study.data_options()], threads=1)
 
 
 def parse_args(argv=None):

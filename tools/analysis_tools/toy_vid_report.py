@@ -137,19 +137,20 @@ def dataset_dirs(study_dir: str, meta: dict) -> Dict[str, str]:
     return {seed: osp.normpath(osp.join(study_dir, rel)) for seed, rel in found.items()}
 
 
-def headline(runs: Runs) -> dict:
-    """One dataset's headline numbers (AP50 and mAP, percent)."""
+def headline(runs: Runs, base: str = 'base', model: str = 'ssga4') -> dict:
+    """One model's headline numbers (AP50 and mAP, percent) against its base: the runs
+    ``base``, ``<model>_all``, ``<model>_single`` and ``<model>_d0.9``."""
     ap50 = {run: {s: runs.metric(run, 'bbox_mAP_50', s) for s in SUBSETS}
-            for run in ('base', 'ssga4_all', 'ssga4_single')}
+            for run in (base, f'{model}_all', f'{model}_single')}
+    ssga, single, base = ap50[f'{model}_all'], ap50[f'{model}_single'], ap50[base]
     return dict(
-        base_degraded=ap50['base']['degraded'], ssga_degraded=ap50['ssga4_all']['degraded'],
-        gain_degraded=ap50['ssga4_all']['degraded'] - ap50['base']['degraded'],
-        gain_clean=ap50['ssga4_all']['clean'] - ap50['base']['clean'],
-        gain_all=ap50['ssga4_all']['all'] - ap50['base']['all'],
-        past_gain=ap50['ssga4_all']['degraded'] - ap50['ssga4_single']['degraded'],
-        single_gain_degraded=ap50['ssga4_single']['degraded'] - ap50['base']['degraded'],
-        keep=runs.metric('ssga4_d0.9') / runs.metric('ssga4_all'),
-        stages=runs.stages('ssga4_d0.9'))
+        base_degraded=base['degraded'], ssga_degraded=ssga['degraded'],
+        gain_degraded=ssga['degraded'] - base['degraded'],
+        gain_clean=ssga['clean'] - base['clean'], gain_all=ssga['all'] - base['all'],
+        past_gain=ssga['degraded'] - single['degraded'],
+        single_gain_degraded=single['degraded'] - base['degraded'],
+        keep=runs.metric(f'{model}_d0.9') / runs.metric(f'{model}_all'),
+        stages=runs.stages(f'{model}_d0.9'))
 
 
 def mean_std(values: list) -> tuple:
@@ -159,26 +160,37 @@ def mean_std(values: list) -> tuple:
     return mean, (sum((v - mean) ** 2 for v in values) / (len(values) - 1)) ** 0.5
 
 
-def datasets_section(study_dir: str, meta: dict) -> tuple:
-    """The headline rows on every generated dataset, their mean and spread, and the targets
-    that must hold on the mean and on each dataset: (report lines, {key: (mean, std)})."""
-    dirs = dataset_dirs(study_dir, meta)
-    numbers = {seed: headline(Runs(d)) for seed, d in dirs.items()}
-    columns = (('base AP50 degraded', 'base_degraded', '{:.1f}'),
-               ('+SSGA AP50 degraded', 'ssga_degraded', '{:.1f}'),
-               ('+SSGA - base: degraded', 'gain_degraded', '{:+.1f}'),
-               ('clean', 'gain_clean', '{:+.1f}'), ('all', 'gain_all', '{:+.1f}'),
-               ('past frames - none: degraded', 'past_gain', '{:+.1f}'),
-               ('no past frames - base: degraded', 'single_gain_degraded', '{:+.1f}'),
-               ('delta 0.9: mAP kept', 'keep', '{:.1%}'), ('delta 0.9: stages', 'stages',
-                                                             '{:.2f}'))
-    rows = [[seed] + [fmt.format(n[key]) for _, key, fmt in columns]
-            for seed, n in numbers.items()]
+HEADLINE_COLUMNS = (('base AP50 degraded', 'base_degraded', '{:.1f}'),
+                    ('+SSGA AP50 degraded', 'ssga_degraded', '{:.1f}'),
+                    ('+SSGA - base: degraded', 'gain_degraded', '{:+.1f}'),
+                    ('clean', 'gain_clean', '{:+.1f}'), ('all', 'gain_all', '{:+.1f}'),
+                    ('past frames - none: degraded', 'past_gain', '{:+.1f}'),
+                    ('no past frames - base: degraded', 'single_gain_degraded', '{:+.1f}'),
+                    ('delta 0.9: mAP kept', 'keep', '{:.1%}'),
+                    ('delta 0.9: stages', 'stages', '{:.2f}'))
+
+
+def headline_table(numbers: Dict[str, dict]) -> tuple:
+    """Rows of ``headline`` numbers by name, then their mean (and std over several):
+    (rows, {key: (mean, std)})."""
+    columns = HEADLINE_COLUMNS
+    rows = [[name] + [fmt.format(n[key]) for _, key, fmt in columns]
+            for name, n in numbers.items()]
     stats = {key: mean_std([n[key] for n in numbers.values()]) for _, key, _ in columns}
     rows.append(['mean'] + [fmt.format(stats[key][0]) for _, key, fmt in columns])
     if len(numbers) > 1:
         rows.append(['std'] + [fmt.replace('+', '').format(stats[key][1])
                                for _, key, fmt in columns])
+    return rows, stats
+
+
+def datasets_section(study_dir: str, meta: dict) -> tuple:
+    """The headline rows on every generated dataset, their mean and spread, and the targets
+    that must hold on the mean and on each dataset: (report lines, {key: (mean, std)})."""
+    dirs = dataset_dirs(study_dir, meta)
+    numbers = {seed: headline(Runs(d)) for seed, d in dirs.items()}
+    columns = HEADLINE_COLUMNS
+    rows, stats = headline_table(numbers)
 
     def each(key):
         return min(n[key] for n in numbers.values())
@@ -207,6 +219,51 @@ def datasets_section(study_dir: str, meta: dict) -> tuple:
             'Targets over the datasets:', '',
             table(['target', 'measured', 'met'], [(t, m, 'yes' if ok else 'NO')
                                                   for t, m, ok in checks]), ''], stats
+
+
+def detr_section(runs: Runs, study_dir: str, meta: dict) -> list:
+    """Section "DETR-family base" (the study's part ``detr``): SSGA on the toy DINO, one
+    dataset, one row per finetune seed; nothing for a study made without that part."""
+    seeds = meta.get('detr_finetune_seeds')
+    if 'detr' not in meta.get('parts', []) or not seeds:
+        return []
+    title = '## SSGA on a DETR-family base: DINO'
+    models = {str(seed): f'dino_ssga4_seed{seed}' for seed in seeds}
+    needed = ['dino_base'] + [f'{m}_{k}' for m in models.values()
+                              for k in ('all', 'd0.9', 'single')]
+    missing = [r for r in needed
+               if not osp.exists(osp.join(runs.dir, 'test', r, 'test.leaderboard.json'))]
+    if missing:
+        return [title, '', f'Not in this study directory: runs {", ".join(missing)}.', '']
+    numbers = {seed: headline(runs, 'dino_base', model) for seed, model in models.items()}
+    rows, stats = headline_table(numbers)
+    base = [runs.metric('dino_base', 'bbox_mAP_50', s) for s in SUBSETS]
+    latency = {delta: latency_ratio(study_dir, 'benchmark_dino.json', delta)
+               for delta in (1.0, 0.9, -1.0)}
+
+    def lowest(key):
+        return min(n[key] for n in numbers.values())
+    checks = [
+        (f'+SSGA - base, AP50 degraded: mean >= +{MIN_DEGRADED_GAIN}',
+         f'{stats["gain_degraded"][0]:+.1f} (lowest {lowest("gain_degraded"):+.1f})',
+         stats['gain_degraded'][0] >= MIN_DEGRADED_GAIN),
+        (f'+SSGA - base, AP50 clean: mean >= -{MAX_CLEAN_LOSS}',
+         f'{stats["gain_clean"][0]:+.1f} (lowest {lowest("gain_clean"):+.1f})',
+         stats['gain_clean'][0] >= -MAX_CLEAN_LOSS)]
+    out = [title, '',
+           f'`{meta["detr_configs"][0]}` (trained from the dataset-0 Faster R-CNN base\'s '
+           f'backbone), frozen, with SSGA finetuned on it (`{meta["detr_configs"][1]}`) under '
+           f'training seeds {", ".join(models)}: the rows are finetune seeds on dataset 0, '
+           f'not datasets. DINO base AP50 all / degraded / clean: '
+           f'{" / ".join(f"{v:.1f}" for v in base)}.', '',
+           table(['finetune seed'] + [c for c, _, _ in HEADLINE_COLUMNS], rows), '',
+           table(['target', 'measured', 'met'], [(t, m, 'yes' if ok else 'NO')
+                                                  for t, m, ok in checks]), '']
+    if latency[1.0] is not None:
+        out += [f'Latency over the DINO base, side by side in one run (`benchmark_dino.json`, '
+                f'seed-{next(iter(models))} model): 4 stages {latency[1.0]:.2f}x, delta 0.9 '
+                f'{latency[0.9]:.2f}x, 1 stage {latency[-1.0]:.2f}x.', '']
+    return out
 
 
 def plot_bars(path: str, groups: Dict[str, list], labels: list, ylabel: str, title: str):
@@ -429,7 +486,7 @@ def write_report(study_dir: str) -> str:
         out += speed_section(bench)
 
     lines, stats = datasets_section(study_dir, meta)
-    out += lines
+    out += lines + detr_section(runs, study_dir, meta)
     if not osp.exists(osp.join(runs.dir, 'test', 'ssga1_all', 'test.leaderboard.json')):
         out += ['The ablations (sections 2-6) were not part of this study (`--parts`).', '']
         out += peers_section(runs, study_dir) if 'peers' in meta.get('parts', ['peers']) else []
