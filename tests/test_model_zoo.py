@@ -20,6 +20,7 @@ REPO = Path(__file__).resolve().parents[1]
 FOLDERS = ('ssga', 'smca_detr', 'selsa')
 METAFILES = [REPO / 'configs' / f / 'metafile.yml' for f in FOLDERS]
 SSGA_TOY = 'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py'
+DINO_TOY = 'configs/ssga/ssga_dino-3scale_r18-tiny_1xb4-300iter_toyvid.py'
 
 
 def load(path: Path) -> dict:
@@ -161,6 +162,31 @@ def test_update_model_zoo_writes_the_study_figures(checkout, tmp_path_factory):
     selsa = table_rows((checkout / 'configs/selsa/README.md').read_text(), 'toyvid')['+SELSA']
     assert selsa['AP50 degraded'] == f'{100 * runs["selsa4"][("degraded", "bbox_mAP_50")]:.1f}'
     assert (selsa['FPS'], selsa['mean stages']) == ('3.0', '-')
+
+
+def test_dino_rows_come_from_the_studys_detr_part(checkout, tmp_path_factory):
+    study = tmp_path_factory.mktemp('study')
+    dino = ('dino_base', 'dino_ssga4_seed0_d0.9', 'dino_ssga4_seed0_all')
+    runs = fake_study(study, names=('base', 'ssga4_d0.9', 'ssga4_all') + dino)
+    meta = json.loads((study / 'study.json').read_text())
+    meta.update(detr_base_config='configs/toy/dino-3scale_r18-tiny_1xb8-4e_toyvid.py',
+                detr_ssga_config=DINO_TOY)
+    (study / 'study.json').write_text(json.dumps(meta))
+    (study / 'benchmark_dino.json').write_text(json.dumps(dict(
+        device='CPU', base_fps=8.0, rows=[dict(delta=1.0, fps=6.0), dict(delta=0.9, fps=6.5)])))
+    load_tool('tools/misc/update_model_zoo.py').main(
+        ['--study', str(study), '--root', str(checkout)])
+    rows = table_rows((checkout / 'configs/ssga/README.md').read_text(), 'toyvid')
+    base = rows['DINO alone (frozen in the video model)']
+    assert base['AP50'] == f'{100 * runs["dino_base"][("all", "bbox_mAP_50")]:.1f}'
+    assert base['FPS'] == '8.0' and '../toy/dino-3scale_r18-tiny_1xb8-4e_toyvid.py' in base['config']
+    every = rows['+SSGA, all 4 stages (finetune seed 0)']
+    assert every['FPS'] == '6.0' and every['AP50 degraded'] == (
+        f'{100 * runs["dino_ssga4_seed0_all"][("degraded", "bbox_mAP_50")]:.1f}')
+    meta = yaml.safe_load((checkout / 'configs/ssga/metafile.yml').read_text())
+    entry = next(m for m in meta['Models'] if m['Config'] == DINO_TOY)
+    assert entry['Results'][0]['Metrics']['box AP'] == round(
+        100 * runs['dino_ssga4_seed0_d0.9'][('all', 'bbox_mAP')], 1)
 
 
 def test_a_study_without_a_run_leaves_that_row_unmeasured(checkout, tmp_path_factory):

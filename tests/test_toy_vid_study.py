@@ -291,7 +291,7 @@ def test_detr_section_per_finetune_seed_with_targets(tmp_path):
         device='cpu', base_fps=20.0,
         rows=[bench_row(1.0, 4.0, 1.5), bench_row(0.9, 3.0, 1.4), bench_row(-1.0, 1.0, 1.1)])))
     meta = dict(parts=['headline', 'detr'], detr_finetune_seeds=[0, 1, 2],
-                detr_configs=['dino.py', 'ssga_dino.py'])
+                detr_base_config='dino.py', detr_ssga_config='ssga_dino.py')
     text = '\n'.join(report.detr_section(report.Runs(str(tmp_path)), str(tmp_path), meta))
     assert '| 0 | 10.0 | 16.0 | +6.0 | -1.0 |' in text and '| +4.0 |' in text  # past: 16 - 12
     assert '| mean | 10.0 | 15.0 | +5.0 | +0.2 |' in text

@@ -274,7 +274,7 @@ def main(args) -> None:
                        skipped_steps=[s for st in studies for s in st.skipped],
                        command=' '.join(['python'] + sys.argv), ssga_config=SSGA_CFG,
                        base_config=BASE_CFG, selsa_config=SELSA_CFG,
-                       detr_configs=[DETR_BASE_CFG, DETR_SSGA_CFG],
+                       detr_base_config=DETR_BASE_CFG, detr_ssga_config=DETR_SSGA_CFG,
                        detr_finetune_seeds=list(DETR_FINETUNE_SEEDS), parts=list(args.parts),
                        data_seeds=list(args.data_seeds),
                        datasets={str(st.data_seed): osp.relpath(st.out, main_study.out)

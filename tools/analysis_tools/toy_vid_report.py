@@ -251,8 +251,8 @@ def detr_section(runs: Runs, study_dir: str, meta: dict) -> list:
          f'{stats["gain_clean"][0]:+.1f} (lowest {lowest("gain_clean"):+.1f})',
          stats['gain_clean'][0] >= -MAX_CLEAN_LOSS)]
     out = [title, '',
-           f'`{meta["detr_configs"][0]}` (trained from the dataset-0 Faster R-CNN base\'s '
-           f'backbone), frozen, with SSGA finetuned on it (`{meta["detr_configs"][1]}`) under '
+           f'`{meta["detr_base_config"]}` (trained from the dataset-0 Faster R-CNN base\'s '
+           f'backbone), frozen, with SSGA finetuned on it (`{meta["detr_ssga_config"]}`) under '
            f'training seeds {", ".join(models)}: the rows are finetune seeds on dataset 0, '
            f'not datasets. DINO base AP50 all / degraded / clean: '
            f'{" / ".join(f"{v:.1f}" for v in base)}.', '',

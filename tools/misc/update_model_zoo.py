@@ -59,16 +59,24 @@ COLLECTIONS = {  # config folder -> its Collection (metafile)
 }
 # ToyVID configs that tools/toy_vid_study.py scores unchanged: config -> (its key in
 # study.json, or None where the study does not record it; [(row, study run, (benchmark json,
-# delta: None = the base detector's FPS))]). The first row that is not the base is the
-# metafile's result.
-BASE_ROW = ('base detector alone (frozen in the video model)', 'base', ('benchmark.json', None))
+# delta: None = the base detector's FPS), the study.json key of the config the row links, or
+# None for the config itself)]). The first row that is not the base is the metafile's result.
+BASE_ROW = ('base detector alone (frozen in the video model)', 'base', ('benchmark.json', None),
+            'base_config')
 STUDIED = {
+    'configs/ssga/ssga_dino-3scale_r18-tiny_1xb4-300iter_toyvid.py': ('detr_ssga_config', [
+        ('DINO alone (frozen in the video model)', 'dino_base', ('benchmark_dino.json', None),
+         'detr_base_config'),
+        ('+SSGA, delta 0.9 (default; finetune seed 0)', 'dino_ssga4_seed0_d0.9',
+         ('benchmark_dino.json', 0.9), None),
+        ('+SSGA, all 4 stages (finetune seed 0)', 'dino_ssga4_seed0_all',
+         ('benchmark_dino.json', 1.0), None)]),
     'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py': ('ssga_config', [
         BASE_ROW,
-        ('+SSGA, delta 0.9 (default)', 'ssga4_d0.9', ('benchmark.json', 0.9)),
-        ('+SSGA, all 4 stages', 'ssga4_all', ('benchmark.json', 1.0))]),
+        ('+SSGA, delta 0.9 (default)', 'ssga4_d0.9', ('benchmark.json', 0.9), None),
+        ('+SSGA, all 4 stages', 'ssga4_all', ('benchmark.json', 1.0), None)]),
     'configs/selsa/selsa_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py': ('selsa_config', [
-        BASE_ROW, ('+SELSA', 'selsa4', ('benchmark_selsa4.json', 1.0))]),
+        BASE_ROW, ('+SELSA', 'selsa4', ('benchmark_selsa4.json', 1.0), None)]),
 }
 # (column, leaderboard subset, key; metafile metric name)
 METRICS = (('mAP', 'all', 'bbox_mAP', 'box AP'), ('AP50', 'all', 'bbox_mAP_50', 'box AP@0.5'),
@@ -97,11 +105,13 @@ class Study:
         if self.meta is None or config not in STUDIED:
             return False
         key, runs = STUDIED[config]
+        if key is not None and key not in self.meta:  # a study made without its part
+            return False
         if key is not None and self.meta.get(key) != config:
             raise ValueError(f'{osp.join(self.path, "study.json")}: {key} is '
                              f'{self.meta.get(key)!r}, tools/misc/update_model_zoo.py expects '
                              f'{config!r}; update its STUDIED table')
-        return all(osp.isfile(self.leaderboard_path(run)) for _, run, _ in runs)
+        return all(osp.isfile(self.leaderboard_path(run)) for _, run, _, _ in runs)
 
     def metrics(self, run: str) -> list:
         """Percent, one decimal, in ``METRICS`` order (None where undefined)."""
@@ -176,8 +186,8 @@ def toyvid_table(models: list, folder: str, study: Study) -> str:
                         [''] * (len(header) - 4) + [link(model['config'], folder)])
             continue
         measured = True
-        for label, run, timing in STUDIED[model['config']][1]:
-            config = study.meta['base_config'] if run == 'base' else model['config']
+        for label, run, timing, config_key in STUDIED[model['config']][1]:
+            config = study.meta[config_key] if config_key else model['config']
             rows.append([label, '-' if run == 'base' else model['schedule']] +
                         [cell(v) for v in study.metrics(run)] +
                         [cell(study.stages(run), 2), cell(study.fps(*timing)),
@@ -253,7 +263,7 @@ def metafile(folder: str, models: list, study: Study) -> dict:
         entry = {'Name': m['name'], 'In Collection': info['Name'], 'Config': m['config'],
                  'Metadata': dict({'Training Data': DATASETS[m['dataset']][1]}, **m['length'])}
         if study.covers(m['config']):
-            run = next(r for _, r, _ in STUDIED[m['config']][1] if r != 'base')
+            run = STUDIED[m['config']][1][1][1]  # the row after the base's
             entry['Results'] = [{
                 'Task': DATASETS[m['dataset']][2], 'Dataset': DATASETS[m['dataset']][0],
                 'Metrics': {name: v for (*_, name), v in zip(METRICS, study.metrics(run))
