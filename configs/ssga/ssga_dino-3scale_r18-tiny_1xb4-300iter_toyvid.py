@@ -1,7 +1,9 @@
 # SSGA finetune of the ToyVID DINO base detector (step 2 of the two-step recipe): the toy
 # Faster R-CNN's SSGA recipe (4 stages, 300 iterations, base frozen whole) on DINO's 50 queries,
 # sampling RoIs on its three 128-channel levels (strides 8/16/32) through the stage's own grouped
-# conv (a DETR has no box head to embed them with).
+# conv (a DETR has no box head to embed them with), at a DETR's learning rate (mmdet's DINO
+# trains at 1e-4, the paper finetunes at 2e-4): at the Faster R-CNN recipe's 5e-4 the stages'
+# training losses on DINO did not fall, and higher rates lost the base's accuracy.
 _base_ = ['./ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py']
 
 model = dict(
@@ -13,3 +15,4 @@ model = dict(
         local_features='roi_conv',
         roi_extractor=dict(roi_layer=dict(output_size=5, sampling_ratio=1), out_channels=128,
                            featmap_strides=[8, 16, 32])))
+optim_wrapper = dict(optimizer=dict(lr=1e-4))
