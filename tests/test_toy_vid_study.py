@@ -38,8 +38,8 @@ def test_order_and_roi_variants():
     cfg = ssga_cfg(study.order_options('ascending'))
     assert cfg.model.stage_order == 'ascending'
     assert cfg.train_dataloader.dataset.pipeline[0].order == 'ascending'
-    assert ssga_cfg(study.VARIANTS['matched'][1]).model.ssga_head.roi_source == 'matched'
-    assert ssga_cfg([]).model.ssga_head.roi_source == 'glimpse'
+    assert ssga_cfg(study.VARIANTS['glimpse'][1]).model.ssga_head.roi_source == 'glimpse'
+    assert ssga_cfg([]).model.ssga_head.roi_source == 'matched'
 
 
 def test_single_frame_videos(tmp_path):

@@ -15,8 +15,8 @@ base run on the first dataset only, and the report says so. For each dataset the
 1. generates ToyVID unless its folder holds it;
 2. trains the single-frame base detector once (step 1 of the two-step recipe);
 3. finetunes SSGA on it with the base frozen (step 2) in every trained variant of the
-   ablations: 1, 2, 3, 4 and 8 stages (descending order, glimpse RoIs), ascending and random
-   order, matched RoIs;
+   ablations: 1, 2, 3, 4 and 8 stages (descending order, matched RoIs), ascending and random
+   order, glimpse RoIs;
 4. scores each with ``tools/test.py`` on the ToyVID val videos (``VIDMetric``: all, degraded
    and clean frames), the 4-stage model also at delta 0.9 / 0.8 / 0.7 / 0.5, at delta 0.9 with
    the paper's stop rule (embeddings), with 1..3 stages, and on the val frames cut into
@@ -68,14 +68,15 @@ def order_options(order: str) -> list:
 
 # trained SSGA variants: name -> (what differs from the shipped config, cfg-options)
 VARIANTS = {
-    'ssga4': ('4 stages, descending, glimpse (the shipped config)', []),
+    'ssga4': ('4 stages, descending, matched RoIs (the shipped config)', []),
     'ssga1': ('1 stage', stages_options(1)),
     'ssga2': ('2 stages', stages_options(2)),
     'ssga3': ('3 stages', stages_options(3)),
     'ssga8': ('8 stages', stages_options(8)),
     'asc': ('ascending order', order_options('ascending')),
     'random': ('random order', order_options('random')),
-    'matched': ('matched RoIs', ['model.ssga_head.roi_source=matched']),
+    'glimpse': ('glimpse RoIs (the enlarged current box, the paper\'s)',
+                ['model.ssga_head.roi_source=glimpse']),
     'rois_labels': ('stage labels from the proposals', ['model.adapter.stage_targets=rois']),
     'roi_conv': ('local features by a grouped conv of a 5 x 5 RoI of one sample per bin (REGO\'s)',
                  ['model.ssga_head.local_features=roi_conv',
@@ -223,7 +224,7 @@ class Study:
             for run in by_variant[variant]:
                 self.test(*run, threads=1)
 
-        longest = ['ssga8', 'ssga4', 'matched', 'wide_stage', 'roi_conv']  # then the rest
+        longest = ['ssga8', 'ssga4', 'wide_stage', 'roi_conv', 'glimpse']  # then the rest
         order = longest + [v for v in by_variant if v not in longest and v != 'base'] + ['base']
         chains = [lambda v=v: variant_job(v) for v in order if v in by_variant]
         if 'peers' in self.parts:

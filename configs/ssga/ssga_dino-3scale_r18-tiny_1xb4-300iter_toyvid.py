@@ -13,6 +13,7 @@ model = dict(
     adapter=dict(_delete_=True),  # DETR-family objects are its queries: nothing to pick
     ssga_head=dict(
         local_features='roi_conv',
+        roi_source='glimpse',  # the Faster R-CNN's matched RoIs are not measured on DINO
         roi_extractor=dict(roi_layer=dict(output_size=5, sampling_ratio=1), out_channels=128,
                            featmap_strides=[8, 16, 32])))
 optim_wrapper = dict(optimizer=dict(lr=1e-4))

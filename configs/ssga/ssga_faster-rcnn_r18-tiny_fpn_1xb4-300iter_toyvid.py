@@ -34,8 +34,13 @@ model = dict(
             roi_layer=dict(type='RoIAlign', output_size=7, sampling_ratio=2),
             out_channels=64,
             featmap_strides=[4, 8, 16, 32]),
+        # Stage i reads the neighbour's own base box that overlaps the current box best (the
+        # enlarged glimpse only where none reaches IoU 0.5): the base head then embeds an RoI
+        # of the kind it was trained on, the object as the base saw it in that frame. Against
+        # the glimpse it gained on degraded and clean frames on every study dataset (the
+        # study's `glimpse` ablation).
         glimpse_scales=(3.0, 2.0, 1.5, 1.0),
-        roi_source='glimpse',
+        roi_source='matched',
         ffn_ratio=2,
         test_cfg=dict(delta=0.9, stop_on='scores', max_stages=None)))
 # The base detector's checkpoint (step 1); tools/run_toy_demo.sh passes it.

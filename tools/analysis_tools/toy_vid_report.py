@@ -577,7 +577,8 @@ def write_report(study_dir: str) -> str:
                   [[label, runs.metric(run), runs.metric(run, 'bbox_mAP_50'),
                     runs.metric(run, 'bbox_mAP_75'), runs.metric(run, 'bbox_mAP_50', 'degraded'),
                     runs.metric(run, 'bbox_mAP_50', 'clean')]
-                   for label, run in (('glimpse', 'ssga4_all'), ('matched', 'matched_all'))]),
+                   for label, run in (('matched (shipped)', 'ssga4_all'),
+                                      ('glimpse', 'glimpse_all'))]),
             '']
 
     # 7. What a stage learns from: its labels and the neighbour's features

@@ -55,10 +55,11 @@ class StepwiseGLAHead(BaseModule):
         alpha (float): weight of B_{i-1} in B_i = N_box(dE_i) + alpha * B_{i-1}.
         roi_source (str): 'glimpse' samples the enlarged current box; 'matched' samples the
             neighbour's own base box overlapping the current box best, falling back to the
-            glimpse where that IoU is below ``match_iou_thr``. Glimpse is the default by
-            measurement (degraded-frame AP50 on the ToyVID study, see its report), and
-            matched also computes every reference's base boxes in training. Either box is
-            clipped to the image (as REGO clips its glimpses).
+            glimpse where that IoU is below ``match_iou_thr``. Glimpse is the paper's and
+            the default; matched also computes every reference's base boxes in training, and
+            suits local features embedded by the base's own box head (the toy Faster R-CNN
+            config: its RoI is then one of the kind that head was trained on; see the study
+            report). Either box is clipped to the image (as REGO clips its glimpses).
         match_iou_thr (float): see ``roi_source``.
         ffn_ratio (int), dropout (float), sigma_in_hidden (bool), local_features (str),
             linear_reg (bool): of each stage (see ``GlobalLocalStage``); with
