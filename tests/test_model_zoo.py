@@ -180,6 +180,7 @@ def test_dino_rows_come_from_the_studys_detr_part(checkout, tmp_path_factory):
     base = rows['DINO alone (frozen in the video model)']
     assert base['AP50'] == f'{100 * runs["dino_base"][("all", "bbox_mAP_50")]:.1f}'
     assert base['FPS'] == '8.0' and '../toy/dino-3scale_r18-tiny_1xb8-4e_toyvid.py' in base['config']
+    assert base['schedule'] == '-'  # the base is not trained on the video model's schedule
     every = rows['+SSGA, all 4 stages (finetune seed 0)']
     assert every['FPS'] == '6.0' and every['AP50 degraded'] == (
         f'{100 * runs["dino_ssga4_seed0_all"][("degraded", "bbox_mAP_50")]:.1f}')

@@ -48,6 +48,15 @@ Models:
   Metadata:
     Training Data: ToyVID
     Iterations: 300
+  Results:
+  - Task: Video Object Detection
+    Dataset: ToyVID
+    Metrics:
+      box AP: 16.1
+      box AP@0.5: 22.4
+      box AP@0.5 (degraded frames): 12.4
+      box AP@0.5 (clean frames): 28.0
+      VID AP@0.5: 22.3
   Weights: not released
 - Name: ssga_dino-4scale_r50_8xb1-7e_imagenetvid
   In Collection: SSGA-Net
@@ -67,10 +76,10 @@ Models:
     Dataset: ToyVID
     Metrics:
       box AP: 24.3
-      box AP@0.5: 36.9
-      box AP@0.5 (degraded frames): 29.0
-      box AP@0.5 (clean frames): 40.8
-      VID AP@0.5: 37.3
+      box AP@0.5: 39.2
+      box AP@0.5 (degraded frames): 30.3
+      box AP@0.5 (clean frames): 43.2
+      VID AP@0.5: 39.7
   Weights: not released
 - Name: ssga_faster-rcnn_r50_fpn_8xb1-7e_imagenetvid
   In Collection: SSGA-Net

@@ -188,7 +188,7 @@ def toyvid_table(models: list, folder: str, study: Study) -> str:
         measured = True
         for label, run, timing, config_key in STUDIED[model['config']][1]:
             config = study.meta[config_key] if config_key else model['config']
-            rows.append([label, '-' if run == 'base' else model['schedule']] +
+            rows.append([label, '-' if config_key else model['schedule']] +
                         [cell(v) for v in study.metrics(run)] +
                         [cell(study.stages(run), 2), cell(study.fps(*timing)),
                          link(config, folder)])
