@@ -179,28 +179,40 @@ class Study:
             self._train(variant, self.base_threads if variant == 'base' else threads)
 
     def _train(self, variant: str, threads: int) -> None:
-        if self.checkpoint(variant):
-            self.skipped.append(f'train_{variant}')
-            return
-        no_val = ['val_cfg=None', 'val_dataloader=None', 'val_evaluator=None']
         if variant == 'base':
-            cfg, opts = BASE_CFG, []
+            self.train_config('base', BASE_CFG, [], threads)
         else:
-            cfg, opts = SSGA_CFG, VARIANTS[variant][1] + [f'load_from={self.checkpoint("base")}']
-        self.run(f'train_{variant}', [self.py, 'tools/train.py', cfg, '--work-dir',
-                                      osp.join(self.out, variant), '--cfg-options',
-                                      *self.data_options(), *no_val, *opts], threads)
+            self.train_config(variant, SSGA_CFG, VARIANTS[variant][1] + [
+                f'load_from={self.checkpoint("base")}'], threads)
 
     def test(self, run: str, variant: str, options: list, val: str, threads: int) -> None:
+        if variant == 'base':
+            self.score(run, BASE_CFG, 'base', options, val, threads)
+        else:
+            self.score(run, SSGA_CFG, variant, VARIANTS[variant][1] + options, val, threads)
+
+    def train_config(self, name: str, cfg: str, options: list, threads: int) -> None:
+        """``tools/train.py cfg`` into ``<out>/<name>`` on this dataset (no validation),
+        unless that directory already holds a checkpoint."""
+        if self.checkpoint(name):
+            self.skipped.append(f'train_{name}')
+            return
+        no_val = ['val_cfg=None', 'val_dataloader=None', 'val_evaluator=None']
+        self.run(f'train_{name}', [self.py, 'tools/train.py', cfg, '--work-dir',
+                                   osp.join(self.out, name), '--cfg-options',
+                                   *self.data_options(), *no_val, *options], threads)
+
+    def score(self, run: str, cfg: str, model: str, options: list, val: str,
+              threads: int) -> None:
+        """``tools/test.py cfg`` on the trained ``model``'s checkpoint over the ``val`` json,
+        into ``<out>/test/<run>``, unless its leaderboard exists."""
         work = osp.join(self.out, 'test', run)
         if osp.exists(osp.join(work, 'test.leaderboard.json')):
             self.skipped.append(f'test_{run}')
             return
-        cfg = BASE_CFG if variant == 'base' else SSGA_CFG
-        opts = [] if variant == 'base' else VARIANTS[variant][1]
-        self.run(f'test_{run}', [self.py, 'tools/test.py', cfg, self.checkpoint(variant),
+        self.run(f'test_{run}', [self.py, 'tools/test.py', cfg, self.checkpoint(model),
                                  '--work-dir', work, '--cfg-options', *self.data_options(val),
-                                 *opts, *options, f'test_evaluator.outfile_prefix={work}/test'],
+                                 *options, f'test_evaluator.outfile_prefix={work}/test'],
                  threads)
 
     # ------------------------------------------------------------ the study
@@ -331,27 +343,13 @@ PEER_BENCHMARKS = ('base_rescored', 'selsa4', 'ssga4_rescored')
 
 
 def train_peer(study: 'Study', name: str, threads: int) -> None:
-    if study.checkpoint(name):
-        study.skipped.append(f'train_{name}')
-        return
-    no_val = ['val_cfg=None', 'val_dataloader=None', 'val_evaluator=None']
     cfg, options = PEER_TRAININGS[name]
-    study.run(f'train_{name}', [
-        study.py, 'tools/train.py', cfg, '--work-dir', osp.join(study.out, name),
-        '--cfg-options', *study.data_options(), *no_val, *options,
-        f'load_from={study.checkpoint("base")}'], threads)
+    study.train_config(name, cfg, options + [f'load_from={study.checkpoint("base")}'], threads)
 
 
 def test_peer(study: 'Study', run: str, threads: int) -> None:
     cfg, model, options, val = PEER_RUNS[run]
-    work = osp.join(study.out, 'test', run)
-    if osp.exists(osp.join(work, 'test.leaderboard.json')):
-        study.skipped.append(f'test_{run}')
-        return
-    study.run(f'test_{run}', [
-        study.py, 'tools/test.py', cfg, study.checkpoint(model), '--work-dir', work,
-        '--cfg-options', *study.data_options(val), *options,
-        f'test_evaluator.outfile_prefix={work}/test'], threads)
+    study.score(run, cfg, model, options, val, threads)
 
 
 def benchmark_peer(study: 'Study', run: str) -> None:
@@ -408,34 +406,14 @@ def detr_job(study: 'Study') -> None:
     """DINO on the backbone of the dataset's Faster R-CNN base, then SSGA on the frozen DINO
     once per finetune seed, each scored as the headline scores the Faster R-CNN."""
     study.train('base')
-    no_val = ['val_cfg=None', 'val_dataloader=None', 'val_evaluator=None']
-    if study.checkpoint('dino_base'):
-        study.skipped.append('train_dino_base')
-    else:
-        study.run('train_dino_base', [
-            study.py, 'tools/train.py', DETR_BASE_CFG, '--work-dir',
-            osp.join(study.out, 'dino_base'), '--cfg-options', *study.data_options(), *no_val,
-            f'model.backbone.init_cfg.checkpoint={study.checkpoint("base")}'],
-            study.base_threads)
+    study.train_config('dino_base', DETR_BASE_CFG, [
+        f'model.backbone.init_cfg.checkpoint={study.checkpoint("base")}'], study.base_threads)
     for seed in DETR_FINETUNE_SEEDS:
-        model = f'dino_ssga4_seed{seed}'
-        if study.checkpoint(model):
-            study.skipped.append(f'train_{model}')
-            continue
-        study.run(f'train_{model}', [
-            study.py, 'tools/train.py', DETR_SSGA_CFG, '--work-dir', osp.join(study.out, model),
-            '--cfg-options', *study.data_options(), *no_val, f'randomness.seed={seed}',
-            f'load_from={study.checkpoint("dino_base")}'], 1)
+        study.train_config(f'dino_ssga4_seed{seed}', DETR_SSGA_CFG, [
+            f'randomness.seed={seed}', f'load_from={study.checkpoint("dino_base")}'], 1)
     for run, model, options, val in detr_runs():
-        work = osp.join(study.out, 'test', run)
-        if osp.exists(osp.join(work, 'test.leaderboard.json')):
-            study.skipped.append(f'test_{run}')
-            continue
         cfg = DETR_BASE_CFG if model == 'dino_base' else DETR_SSGA_CFG
-        study.run(f'test_{run}', [
-            study.py, 'tools/test.py', cfg, study.checkpoint(model), '--work-dir', work,
-            '--cfg-options', *study.data_options(val), *options,
-            f'test_evaluator.outfile_prefix={work}/test'], 1)
+        study.score(run, cfg, model, options, val, 1)
 
 
 def detr_benchmark(study: 'Study') -> None:

@@ -263,7 +263,8 @@ def metafile(folder: str, models: list, study: Study) -> dict:
         entry = {'Name': m['name'], 'In Collection': info['Name'], 'Config': m['config'],
                  'Metadata': dict({'Training Data': DATASETS[m['dataset']][1]}, **m['length'])}
         if study.covers(m['config']):
-            run = STUDIED[m['config']][1][1][1]  # the row after the base's
+            # the first row of the model itself (not one linking its base's config)
+            run = next(r for _, r, _, key in STUDIED[m['config']][1] if key is None)
             entry['Results'] = [{
                 'Task': DATASETS[m['dataset']][2], 'Dataset': DATASETS[m['dataset']][0],
                 'Metrics': {name: v for (*_, name), v in zip(METRICS, study.metrics(run))
