@@ -212,6 +212,27 @@ def test_unknown_head_options_fail_clearly():
         build(local_features='base')
     with pytest.raises(ValueError, match="DeformableDETR has none"):  # no box head to embed
         build(local_features='base_head')
+    with pytest.raises(ValueError, match="needs roi_source='matched'"):
+        build(local_features='neighbour_embeds', roi_extractor=None)
+    with pytest.raises(ValueError, match='reads no RoI'):
+        build(local_features='neighbour_embeds', roi_source='matched')
+
+
+def test_neighbour_embeds_on_a_detr_read_the_matched_query_and_keep_no_feature_maps():
+    """A DETR's L_i is the neighbour query's decoder embedding whose box overlaps the
+    current box best; the memory then holds each frame's query boxes and embeddings only."""
+    model = build(num_stages=2, local_features='neighbour_embeds', roi_source='matched',
+                  roi_extractor=None)
+    model.train()
+    losses = model(torch.randn(1, 3, 3, H, W), [train_sample(5, [3, 4])], mode='loss')
+    assert torch.isfinite(sum(v for k, v in losses.items() if 'loss' in k))
+    perturb_stages(model)
+    model.ssga_head.delta = 1.0
+    assert predict_clip(model, torch.randn(3, 3, H, W), clip(3)).stages == [2, 2, 2]
+    (_, kept), = list(model.memory.frames)[-1:]
+    queries = model.detector.num_queries
+    assert kept.feats == () and kept.embeds.shape == (1, queries, model.adapter.embed_dims)
+    assert kept.boxes_xyxy.shape == (1, queries, 4)
 
 
 def test_matched_roi_source_trains_and_predicts():

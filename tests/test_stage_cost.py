@@ -142,7 +142,7 @@ def frame_and_neighbours(model, proposals, metas, num=2):
         frame = model.adapter.objects(tuple(f[:1].repeat(len(proposals), 1, 1, 1)
                                             for f in feats), proposals, metas)
         neighbours = [model.ssga_head.remember(
-            tuple(f[1 + i:2 + i].repeat(len(proposals), 1, 1, 1) for f in feats), None)
+            tuple(f[1 + i:2 + i].repeat(len(proposals), 1, 1, 1) for f in feats), None, model.adapter)
             for i in range(num)]
     return frame, neighbours
 

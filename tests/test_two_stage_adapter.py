@@ -8,6 +8,7 @@ import pytest
 import torch
 from mmdet.registry import MODELS
 from mmdet.structures import DetDataSample, TrackDataSample
+from mmdet.structures.bbox import bbox_overlaps
 from mmengine.structures import InstanceData
 
 import ssga_mmdet  # noqa: F401
@@ -23,11 +24,11 @@ GT_BOXES = torch.tensor([[10., 12., 30., 40.], [35., 5., 60., 30.]])
 
 def build(name, num_stages=2, frozen_modules=None, **head):
     torch.manual_seed(0)
-    head = dict(num_stages=num_stages, glimpse_scales=(2.0, 1.5, 1.2, 1.0)[-num_stages:],
-                roi_extractor=dict(
-                    type='SingleRoIExtractor', out_channels=256,
-                    roi_layer=dict(type='RoIAlign', output_size=7, sampling_ratio=2),
-                    featmap_strides=[4, 8, 16, 32]), **head)
+    head = {**dict(num_stages=num_stages, glimpse_scales=(2.0, 1.5, 1.2, 1.0)[-num_stages:],
+                   roi_extractor=dict(
+                       type='SingleRoIExtractor', out_channels=256,
+                       roi_layer=dict(type='RoIAlign', output_size=7, sampling_ratio=2),
+                       featmap_strides=[4, 8, 16, 32])), **head}
     model = MODELS.build(dict(type='SSGAVideoDetector', detector=tiny_detector_cfg(name),
                               ssga_head=head, unfrozen_detector_modules=frozen_modules))
     model.init_weights()
@@ -114,10 +115,17 @@ def test_wholly_frozen_detector_trains_only_the_head():
     assert with_grad and all(n.startswith('ssga_head.') for n in with_grad)
 
 
-@pytest.mark.parametrize('local_features', ['roi_conv', 'base_head'])
+NEIGHBOUR_EMBEDS = dict(local_features='neighbour_embeds', roi_source='matched',
+                        roi_extractor=None)
+LOCAL_FEATURES = dict(roi_conv=dict(local_features='roi_conv'),
+                      base_head=dict(local_features='base_head'),
+                      neighbour_embeds=NEIGHBOUR_EMBEDS)
+
+
+@pytest.mark.parametrize('local_features', list(LOCAL_FEATURES))
 @pytest.mark.parametrize('name', FAMILY)
 def test_untrained_model_predicts_what_the_base_detector_predicts(name, local_features):
-    model = build(name, local_features=local_features)
+    model = build(name, **LOCAL_FEATURES[local_features])
     model.eval()
     image = torch.randn(1, 3, H, W)
     assert model.detector.test_cfg.rpn.max_per_img <= model.adapter.num_objects  # no top-K
@@ -130,7 +138,7 @@ def test_untrained_model_predicts_what_the_base_detector_predicts(name, local_fe
         model.ssga_head.max_stages = None
         frame, _ = model.adapter.frame_objects(model.adapter.extract_feat(image),
                                                [frame_sample(0)])
-        neighbours = [model.ssga_head.remember(frame.feats, frame.boxes_xyxy, 0)] * 2
+        neighbours = [model.ssga_head.remember(frame.feats, frame, model.adapter, 0)] * 2
         outputs = model.ssga_head(frame, neighbours, model.adapter)
         for out in outputs:  # untrained stages keep C_0 and B_0
             assert torch.equal(out['logits'], frame.logits)
@@ -155,6 +163,50 @@ def test_base_head_local_features_are_the_base_embedding_of_the_neighbour_rois(n
         embedded = adapter.embed_rois(adapter.roi_features(feats, rois))
     torch.testing.assert_close(embedded, frame.embeds[0])
     assert model.ssga_head.stages[0].local_proj[0].in_features == adapter.embed_dims
+
+
+@pytest.mark.parametrize('name', FAMILY)
+def test_neighbour_embeds_are_the_base_embeddings_of_the_matched_neighbour_boxes(name):
+    """local_features='neighbour_embeds': each current box reads the base head's embedding
+    of the neighbour box B_0 that overlaps it best — the vector 'base_head' computes for a
+    matched RoI, here computed once, when the neighbour is remembered — or its own dE_0
+    where no neighbour box reaches the IoU threshold."""
+    model = build(name, num_stages=1, match_iou_thr=0.6, **NEIGHBOUR_EMBEDS)
+    adapter, head = model.adapter, model.ssga_head
+    gen = torch.Generator().manual_seed(3)
+    with torch.no_grad():
+        feats = adapter.extract_feat(torch.randn(1, 3, H, W, generator=gen))
+        nb_feats = adapter.extract_feat(torch.randn(1, 3, H, W, generator=gen))
+        frame, _ = adapter.frame_objects(feats, [frame_sample(1)])
+        neighbour, _ = adapter.frame_objects(nb_feats, [frame_sample(0)])
+        kept = head.remember(nb_feats, neighbour, adapter)
+        local = head.matched_embeds(frame.boxes_xyxy, kept, frame.embeds)
+        nb_boxes = neighbour.boxes_xyxy[0]
+        best_iou, best = bbox_overlaps(frame.boxes_xyxy[0], nb_boxes).max(1)
+        matched = best_iou >= 0.6
+        assert matched.any() and not matched.all()  # both cases occur
+        rois = torch.cat([nb_boxes.new_zeros(len(nb_boxes), 1), nb_boxes[best]], 1)
+        embedded = adapter.embed_rois(adapter.roi_features(nb_feats, rois))
+    assert kept.feats == ()  # the memory keeps no feature map
+    torch.testing.assert_close(local[matched], embedded[matched])
+    assert torch.equal(local[~matched], frame.embeds[0][~matched])
+
+
+def test_neighbour_embeds_train_and_predict_online():
+    model = build('faster_rcnn', **NEIGHBOUR_EMBEDS)
+    model.train()
+    tracks = [train_sample(5, [3, 4]), train_sample(7, [7, 6])]
+    losses = model.loss(torch.randn(2, 3, 3, H, W), tracks)
+    total, _ = model.parse_losses(losses)
+    total.backward()
+    assert any(n.startswith('ssga_head.stages.1.local_proj') and p.grad is not None
+               for n, p in model.named_parameters())
+    perturb_stages(model)
+    model.eval()
+    model.ssga_head.delta = 1.0
+    with torch.no_grad():
+        out = model.predict(torch.randn(1, 3, 3, H, W), [clip(3)])[0]
+    assert [s.metainfo['stages_used'] for s in out] == [2, 2, 2]
 
 
 @pytest.mark.parametrize('name', FAMILY)

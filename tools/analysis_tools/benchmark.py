@@ -64,6 +64,7 @@ from ssga_mmdet.models.ssga import stepwise_gla_head as stage_labels
 # The parts StepwiseGLAHead and GlobalLocalStage label with torch.profiler.record_function,
 # in the order a stage runs them, with the names the breakdown prints.
 PARTS = ((stage_labels.ROI_EXTRACTION, 'RoI extraction'),
+         (stage_labels.NEIGHBOUR_MATCH, 'neighbour match'),
          (part_labels.LOCAL, 'local projection'),
          (part_labels.GLOBAL, 'global projection'),
          (part_labels.ATTENTION, 'attention'),
@@ -213,21 +214,22 @@ def matched_proposals(model) -> Optional[int]:
 
 def memory_per_frame(model, data: dict) -> Optional[Dict]:
     """Bytes of what an SSGA model's memory keeps for one frame (``ssga_head.remember`` on
-    the base detector's output for ``data``) and how: levels, channels, dtype."""
+    the base detector's output for ``data``) and how: levels (C, h, w), object embeddings
+    (M, D), dtype."""
     head = getattr(model, 'ssga_head', None)
     if head is None or not hasattr(head, 'remember'):
         return None
     sample = data['data_samples'][0][0]
     with torch.no_grad():
         feats = model.adapter.extract_feat(data['inputs'][:, 0])
-        boxes = None
-        if head.reads_neighbour_boxes:
-            boxes = model.adapter.frame_objects(feats, [sample])[0].boxes_xyxy
-        kept = head.remember(feats, boxes, 0)
-    tensors = list(kept.feats) + [kept.boxes_xyxy]
+        objects = (model.adapter.frame_objects(feats, [sample])[0]
+                   if head.reads_neighbour_boxes else None)
+        kept = head.remember(feats, objects, model.adapter, 0)
+    tensors = [t for t in (*kept.feats, kept.boxes_xyxy, kept.embeds) if t is not None]
     return dict(bytes=sum(t.numel() * t.element_size() for t in tensors),
-                levels=[tuple(f.shape[1:]) for f in kept.feats], dtype=str(kept.feats[0].dtype),
-                frames=head.num_stages)
+                levels=[tuple(f.shape[1:]) for f in kept.feats],
+                embeds=None if kept.embeds is None else tuple(kept.embeds.shape[1:]),
+                dtype=str(tensors[0].dtype), frames=head.num_stages)
 
 
 def profile_parts(run: Callable[[dict], object], frames: List[dict], warmup: int,
@@ -478,8 +480,10 @@ def main(argv=None):
           + (f', median of {args.repeats} interleaved runs' if args.repeats > 1 else ''))
     memory = memory_per_frame(model, frames[0])
     if memory is not None:
+        kept = ([f'levels {memory["levels"]}'] if memory['levels'] else []) + (
+            [f'object embeddings {memory["embeds"]}'] if memory['embeds'] else [])
         print(f'memory: {memory["bytes"] / 2**20:.2f} MB per stored frame ({memory["dtype"]} '
-              f'levels {memory["levels"]}), {memory["frames"]} frames kept: '
+              f'{", ".join(kept)}), {memory["frames"]} frames kept: '
               f'{memory["frames"] * memory["bytes"] / 2**20:.1f} MB')
 
     bench = Bench(args, detector, frames, device)

@@ -28,6 +28,7 @@ model is traced on CPU, so MultiScaleDeformableAttention takes its PyTorch path.
 """
 import argparse
 import copy
+import dataclasses
 import re
 from typing import Dict, List
 
@@ -182,7 +183,11 @@ def main(argv=None):
             base_params[''] - sum(p[2] for p in parts))
 
     num_objects, dims = frame.embeds.shape[1:]
-    neighbour = head.remember(frame.feats, frame.boxes_xyxy, 0)
+    neighbour = head.remember(frame.feats, frame, adapter, 0)
+    with torch.no_grad():  # once per frame: what the memory keeps (box embeddings, tables)
+        remember_flops = analyse(model, lambda boxes: tuple(_tensors(vars(head.remember(
+            frame.feats, dataclasses.replace(frame, boxes_xyxy=boxes), adapter, 0)))),
+            (frame.boxes_xyxy, )).total()
     cumulative = [0]
     head_unsupported = {}
     for k in range(1, head.num_stages + 1):
@@ -206,15 +211,19 @@ def main(argv=None):
           f'{g(rest[0])}, {m(rest[1])}')
     print(f'  as SSGA runs it (features + the objects its adapter hands the head): '
           f'{g(inside_flops.total())}')
+    reads = ('the matched neighbour objects\' kept embeddings' if head.roi_extractor is None
+             else f'RoI {head.roi_extractor.roi_layers[0].output_size} from '
+                  f'{head.num_levels} levels, roi_source={head.roi_source}')
     print(f'SSGA head {type(head).__name__}: {head.num_stages} stages on {num_objects} '
-          f'objects of {dims} dims, RoI {head.roi_extractor.roi_layers[0].output_size} from '
-          f'{head.num_levels} levels, roi_source={head.roi_source}')
+          f'objects of {dims} dims, local features: {reads}')
+    print(f'  remember (once per frame: what the memory keeps of it): {g(remember_flops)}')
     for i in range(head.num_stages):
         print(f'  stage {i + 1}: {g(cumulative[i + 1] - cumulative[i])}, {m(stage_params[i])}')
-    print(f'  all {head.num_stages} stages: {g(cumulative[-1])}, {m(head_params[""])} '
-          f'({100 * cumulative[-1] / max(base_total, 1):.1f}% of the base detector\'s FLOPs, '
+    head_flops = remember_flops + cumulative[-1]
+    print(f'  remember + all {head.num_stages} stages: {g(head_flops)}, {m(head_params[""])} '
+          f'({100 * head_flops / max(base_total, 1):.1f}% of the base detector\'s FLOPs, '
           f'{100 * head_params[""] / max(base_params[""], 1):.1f}% of its parameters)')
-    print(f'Base + SSGA head, all stages: {g(base_total + cumulative[-1])}')
+    print(f'Base + SSGA head, all stages: {g(base_total + head_flops)}')
     print('Counted with formulas added here: mmcv RoIAlign (4 x sampling_ratio^2 per output '
           'value) and the weighted gather that computes it in the head (embedding_bag, one '
           'per index and channel), scaled_dot_product_attention (QK^T + AV), baddbmm (as bmm); '

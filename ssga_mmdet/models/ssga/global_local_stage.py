@@ -28,7 +28,8 @@ from torch.profiler import record_function
 LOCAL, GLOBAL, ATTENTION, SIGMA, HEADS = (
     'ssga/local_projection', 'ssga/global_projection', 'ssga/attention', 'ssga/combine_sigma',
     'ssga/cls_reg')
-LOCAL_FEATURES = ('roi_conv', 'base_head')
+NEIGHBOUR_EMBEDS = 'neighbour_embeds'
+LOCAL_FEATURES = ('roi_conv', 'base_head', NEIGHBOUR_EMBEDS)
 
 
 class RoIProjection(nn.Conv2d):
@@ -88,7 +89,9 @@ class GlobalLocalStage(nn.Module):
             (B*N, D) embedding the base detector's own frozen box head gives that RoI, then
             a linear layer, so the neighbour's object reaches the stage in the space the
             base classifier reads instead of through new weights learnt on the finetune
-            videos alone.
+            videos alone. 'neighbour_embeds': the same embedding of the neighbour's matching
+            box, computed when that frame was current (``StepwiseGLAHead`` picks it), then
+            the same linear layer.
         sigma_in_hidden (bool): run sigma on M's output in the hidden width H, before G
             brings it back to D (dE_i = dE_{i-1} + G(sigma(M))), instead of on the combined
             D-wide embedding (dE_i = sigma(G(M, dE_{i-1}))). With D = H both cost the same;
@@ -112,7 +115,7 @@ class GlobalLocalStage(nn.Module):
             self.local_proj = nn.Sequential(
                 RoIProjection(feat_channels, hidden_dims, roi_size, groups=num_heads),
                 nn.Flatten(1), nn.LayerNorm(hidden_dims))
-        else:  # the base head's embedding of R's output (B*N, D) -> (B*N, H)
+        else:  # a base embedding of the neighbour's object (B*N, D) -> (B*N, H)
             self.local_proj = nn.Sequential(nn.Linear(embed_dims, hidden_dims),
                                             nn.LayerNorm(hidden_dims))
         self.global_proj = nn.Sequential(  # P: (B, N, D) -> (B, N, H)
@@ -139,7 +142,7 @@ class GlobalLocalStage(nn.Module):
     def forward(self, embeds: Tensor, roi_feats: Tensor, base_classifier: nn.Module,
                 padding: Optional[Tensor] = None):
         """embeds: (B, N, D) dE_{i-1}; roi_feats: (B*N, C, S, S) from the neighbour frame
-        ((B*N, D) base-head embeddings with local_features='base_head');
+        ((B*N, D) base embeddings with local_features='base_head' or 'neighbour_embeds');
         base_classifier: the base detector's last classification layer (D -> K);
         padding: (B, N) True for objects that only pad a batch (two-stage frames with fewer
         proposals): they are left out of the keys every object attends to, so they change

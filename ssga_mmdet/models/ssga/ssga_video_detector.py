@@ -45,7 +45,8 @@ class SSGAVideoDetector(BaseVideoDetector):
         if self.ssga_head.local_features == 'base_head' and not self.adapter.embeds_rois:
             raise ValueError(f'ssga_head.local_features=\'base_head\' embeds the neighbour RoIs '
                              f'with the base detector\'s box head; '
-                             f'{type(self.detector).__name__} has none (use \'roi_conv\')')
+                             f'{type(self.detector).__name__} has none (use \'roi_conv\' or '
+                             f'\'neighbour_embeds\')')
 
     # ---------------------------------------------------------------- training
     def loss(self, inputs: Tensor, data_samples: List[TrackDataSample]) -> Dict[str, Tensor]:
@@ -78,21 +79,23 @@ class SSGAVideoDetector(BaseVideoDetector):
         once, without gradient (the stages read it as the test memory would); a reference
         that is its key frame's copy reads the key frame itself."""
         head = self.ssga_head
-        key = head.remember(frame.feats, frame.boxes_xyxy)
+        key = head.remember(frame.feats, frame, self.adapter)
         refs = None
         if len(clip.ref_samples):
             with torch.no_grad():
                 feats = self.adapter.extract_feat(clip.ref_inputs)
-                boxes = (self.adapter.frame_objects(feats, clip.ref_samples)[0].boxes_xyxy
-                         if head.reads_neighbour_boxes else None)
-            refs = head.remember(feats, boxes)
+                objects = (self.adapter.frame_objects(feats, clip.ref_samples)[0]
+                           if head.reads_neighbour_boxes else None)
+            refs = head.remember(feats, objects, self.adapter)
         neighbours = []
         for rows in clip.ref_index:
             picks = [(refs, r) if r is not None else (key, b) for b, r in enumerate(rows)]
             feats = tuple(torch.stack([src.feats[lv][i] for src, i in picks])
                           for lv in range(len(key.feats)))
-            neighbours.append(NeighbourFrame(
-                feats, _stack_padded([src.boxes_xyxy[i] for src, i in picks])))
+            boxes = [src.boxes_xyxy[i] for src, i in picks]
+            embeds = (None if key.embeds is None else
+                      _stack_padded([src.embeds[i] for src, i in picks]))
+            neighbours.append(NeighbourFrame(feats, _stack_padded(boxes), embeds))
         return neighbours
 
     # ---------------------------------------------------------------- inference
@@ -113,7 +116,7 @@ class SSGAVideoDetector(BaseVideoDetector):
         the memory itself is left as it is (``predict_frame`` pushes the frame)."""
         head = self.ssga_head
         frame, _ = self.adapter.frame_objects(self.adapter.extract_feat(image), [data_sample])
-        current = head.remember(frame.feats, frame.boxes_xyxy, frame_id)
+        current = head.remember(frame.feats, frame, self.adapter, frame_id)
         rng = (random.Random(f'{data_sample.metainfo.get("video_id")}/{frame_id}')
                if self.stage_order == 'random' else None)
         neighbours = self.memory.neighbours(current, frame_id, head.test_stages,
@@ -121,11 +124,12 @@ class SSGAVideoDetector(BaseVideoDetector):
         return frame, current, head(frame, neighbours, self.adapter, delta=delta)
 
 
-def _stack_padded(boxes: List[Tensor]) -> Tensor:
-    """Stack (M_b, 4) box sets into (B, max M_b, 4), repeating each set's last box (sets are
-    only read for their best IoU, so a repeated box changes nothing)."""
-    m = max(len(b) for b in boxes)
-    if all(len(b) == m for b in boxes):
-        return torch.stack(boxes)
-    return torch.stack([torch.cat([b, b[-1:].expand(m - len(b), 4)]) if len(b) else
-                        b.new_zeros(m, 4) for b in boxes])
+def _stack_padded(rows: List[Tensor]) -> Tensor:
+    """Stack (M_b, F) sets of a neighbour's boxes or embeddings into (B, max M_b, F),
+    repeating each set's last row (boxes are only read for their best IoU, and a repeated
+    box brings its repeated embedding: a padded set changes nothing)."""
+    m = max(len(r) for r in rows)
+    if all(len(r) == m for r in rows):
+        return torch.stack(rows)
+    return torch.stack([torch.cat([r, r[-1:].expand(m - len(r), -1)]) if len(r) else
+                        r.new_zeros(m, r.shape[-1]) for r in rows])

@@ -13,7 +13,7 @@ detections reads, the class probabilities, unweighted: a frame stops once no pro
 any of its objects moves by more than 1 - delta (the study report has the numbers for all
 three rules).
 """
-from typing import List, Optional, Sequence
+from typing import List, Optional, Sequence, Tuple
 
 import torch
 import torch.nn.functional as F
@@ -24,16 +24,23 @@ from torch import Tensor, nn
 from torch.profiler import record_function
 
 from ..video.frame_objects import FrameObjects, NeighbourFrame
-from .global_local_stage import GlobalLocalStage
+from .global_local_stage import NEIGHBOUR_EMBEDS, GlobalLocalStage
 from .roi_sampler import GatherRoIAlign, one_pixel_table
 
 ROI_SOURCES = ('glimpse', 'matched')
 ROI_ALIGNS = ('gather', 'mmcv')
 # Labels of the head's parts in torch.profiler traces (tools/analysis_tools/benchmark.py
 # --breakdown); the stage's own parts are labelled in global_local_stage.py.
-HEAD, STAGE, ROI_EXTRACTION, BOX_CONVERSION, STOP, REMEMBER = (
-    'ssga/head', 'ssga/stage', 'ssga/roi_extraction', 'ssga/box_conversion',
-    'ssga/stop_criterion', 'ssga/remember')
+HEAD, STAGE, ROI_EXTRACTION, NEIGHBOUR_MATCH, BOX_CONVERSION, STOP, REMEMBER = (
+    'ssga/head', 'ssga/stage', 'ssga/roi_extraction', 'ssga/neighbour_match',
+    'ssga/box_conversion', 'ssga/stop_criterion', 'ssga/remember')
+# The RoI extractor of the RoI-reading local features when a config names none: REGO's 7 x 7
+# RoIAlign over the four finest levels of a 256-channel FPN.
+DEFAULT_ROI_EXTRACTOR = dict(
+    type='SingleRoIExtractor',
+    roi_layer=dict(type='RoIAlign', output_size=7, sampling_ratio=2),
+    out_channels=256,
+    featmap_strides=[8, 16, 32, 64])
 STOP_ON = ('predictions', 'embeds', 'scores')
 
 
@@ -47,8 +54,10 @@ class StepwiseGLAHead(BaseModule):
             1024-d R-CNN embeddings keeps a stage about 1 GFLOP at 300 objects.
         cls_out_channels (int): filled in from the base detector's head.
         num_heads (int): heads of the cross-attention.
-        roi_extractor (dict): mmdet RoI extractor over the neighbour's feature levels (R);
-            its ``featmap_strides`` name the levels used, its ``out_channels`` their width C.
+        roi_extractor (dict, optional): mmdet RoI extractor over the neighbour's feature
+            levels (R); its ``featmap_strides`` name the levels used, its ``out_channels``
+            their width C. None: ``DEFAULT_ROI_EXTRACTOR``, or no extractor at all with
+            ``local_features='neighbour_embeds'``, which reads no RoI (and refuses one).
         glimpse_scales (Sequence[float]): beta_i, how much stage i enlarges the current box
             (centre kept) to look for the object in the i-th neighbour, which it may have
             moved away from; one per stage.
@@ -65,7 +74,15 @@ class StepwiseGLAHead(BaseModule):
             linear_reg (bool): of each stage (see ``GlobalLocalStage``); with
             local_features='base_head' the RoI features are embedded by the adapter's
             ``embed_rois`` (the base's frozen box head), so ``roi_extractor`` must give what
-            that head reads (its channels and output size).
+            that head reads (its channels and output size). With 'neighbour_embeds' L_i is
+            the base's embedding of the neighbour's own box B_0 that overlaps the current
+            box best (``adapter.box_embeds``: a DETR query's decoder state, R-CNN's box head
+            on that box), computed once, when the neighbour was the current frame; where no
+            box reaches ``match_iou_thr``, the current object's own dE_0 (as a frame with no
+            past is its own reference). The matched RoIs of 'base_head', embedded once per
+            frame instead of once per stage; the memory keeps a frame's N boxes and
+            embeddings instead of its feature maps. It needs ``roi_source='matched'`` (and
+            ignores ``glimpse_scales``).
         roi_align (str): how the RoI features are computed, same numbers either way:
             'gather' (``GatherRoIAlign``: one weighted gather over the channel-last pixels
             of all levels, which ``remember`` stores once per frame) or 'mmcv' (the
@@ -85,11 +102,7 @@ class StepwiseGLAHead(BaseModule):
                  hidden_dims: Optional[int] = None,
                  cls_out_channels: Optional[int] = None,
                  num_heads: int = 8,
-                 roi_extractor: dict = dict(
-                     type='SingleRoIExtractor',
-                     roi_layer=dict(type='RoIAlign', output_size=7, sampling_ratio=2),
-                     out_channels=256,
-                     featmap_strides=[8, 16, 32, 64]),
+                 roi_extractor: Optional[dict] = None,
                  glimpse_scales: Sequence[float] = (3.0, 2.0, 1.5, 1.0),
                  alpha: float = 1.0,
                  roi_source: str = 'glimpse',
@@ -110,7 +123,7 @@ class StepwiseGLAHead(BaseModule):
             raise ValueError(f'roi_align must be one of {ROI_ALIGNS}, got {roi_align!r}')
         if roi_source not in ROI_SOURCES:
             raise ValueError(f'roi_source must be one of {ROI_SOURCES}, got {roi_source!r}')
-        if len(glimpse_scales) != num_stages:
+        if local_features != NEIGHBOUR_EMBEDS and len(glimpse_scales) != num_stages:
             raise ValueError(f'glimpse_scales needs one scale per stage: {num_stages} stages, '
                              f'{len(glimpse_scales)} scales {tuple(glimpse_scales)}')
         unknown = set(test_cfg) - {'delta', 'stop_on', 'max_stages'}
@@ -118,20 +131,33 @@ class StepwiseGLAHead(BaseModule):
             raise ValueError(f'unknown test_cfg keys {sorted(unknown)}; known: delta, stop_on, '
                              f'max_stages')
         self.num_stages = num_stages
-        self.roi_extractor = MODELS.build(roi_extractor)
-        self.num_levels = len(self.roi_extractor.featmap_strides)
-        roi_size = self.roi_extractor.roi_layers[0].output_size
-        if roi_size[0] != roi_size[1]:
-            raise ValueError(f'square RoIs expected, got output_size {roi_size}')
+        self.local_features = local_features
+        if local_features == NEIGHBOUR_EMBEDS:
+            if roi_extractor is not None:
+                raise ValueError('local_features=\'neighbour_embeds\' reads no RoI: set '
+                                 'roi_extractor=None')
+            if roi_source != 'matched':
+                raise ValueError(f'local_features=\'neighbour_embeds\' takes the matched '
+                                 f'neighbour object\'s embedding: needs roi_source=\'matched\', '
+                                 f'got {roi_source!r}')
+            self.roi_extractor, self.num_levels = None, 0
+            channels, roi_size = 0, 0
+        else:
+            self.roi_extractor = MODELS.build(roi_extractor or DEFAULT_ROI_EXTRACTOR)
+            self.num_levels = len(self.roi_extractor.featmap_strides)
+            channels = self.roi_extractor.out_channels
+            roi_size = self.roi_extractor.roi_layers[0].output_size
+            if roi_size[0] != roi_size[1]:
+                raise ValueError(f'square RoIs expected, got output_size {roi_size}')
+            roi_size = roi_size[0]
         self.stages = nn.ModuleList(
-            GlobalLocalStage(embed_dims, hidden_dims or embed_dims,
-                             self.roi_extractor.out_channels, roi_size[0], num_heads,
-                             cls_out_channels, ffn_ratio, dropout, sigma_in_hidden,
+            GlobalLocalStage(embed_dims, hidden_dims or embed_dims, channels, roi_size,
+                             num_heads, cls_out_channels, ffn_ratio, dropout, sigma_in_hidden,
                              local_features, linear_reg)
             for _ in range(num_stages))
-        self.local_features = local_features
         self.roi_align = roi_align
-        self.gather_roi_align = (GatherRoIAlign(self.roi_extractor) if roi_align == 'gather'
+        self.gather_roi_align = (GatherRoIAlign(self.roi_extractor)
+                                 if roi_align == 'gather' and self.roi_extractor is not None
                                  else None)
         self.glimpse_scales = tuple(float(s) for s in glimpse_scales)
         self.alpha = alpha
@@ -155,26 +181,37 @@ class StepwiseGLAHead(BaseModule):
 
     @property
     def reads_neighbour_boxes(self) -> bool:
-        """Whether a neighbour frame must bring its own base boxes ('matched' RoIs); glimpses
-        need only its features, so training then skips the references' detection heads."""
+        """Whether a neighbour frame must bring its own base objects ('matched' RoIs or
+        embeddings); glimpses need only its features, so training then skips the
+        references' detection heads."""
         return self.roi_source == 'matched'
 
-    def remember(self, feats: Sequence[Tensor], boxes_xyxy: Optional[Tensor],
+    def remember(self, feats: Sequence[Tensor], frame: Optional[FrameObjects], adapter,
                  frame_id: int = -1) -> NeighbourFrame:
         """What a frame (B images) leaves for the stages of the frames after it, in training
-        (the references) and in the test memory alike: only what they read, the sampled
-        feature levels (B, C, h, w) and, for 'matched', its base boxes (B, M, 4). At test
-        with ``roi_align='gather'`` the levels are stored channel-last in one buffer (same
+        (the references) and in the test memory alike: only what they read. The sampled
+        feature levels (B, C, h, w) of ``feats``, for RoI-reading local features; and of its
+        base objects ``frame`` (None when they are not read: glimpses), for 'matched' RoIs
+        its boxes B_0 (B, M, 4), for 'neighbour_embeds' also their embeddings (B, M, D)
+        (``adapter.box_embeds``). At test with
+        ``roi_align='gather'`` the levels are stored channel-last in one buffer (same
         shapes and values, see ``one_pixel_table``), the table every later stage samples
         from, so the conversion happens once per frame instead of once per stage (training
         batches regroup their references per sample, which copies them anyway)."""
         with record_function(REMEMBER):
             feats = tuple(f.detach() for f in feats[:self.num_levels])
-            if self.gather_roi_align is not None and not self.training:
+            if feats and self.gather_roi_align is not None and not self.training:
                 feats = one_pixel_table(feats)
-            if boxes_xyxy is None:
-                boxes_xyxy = feats[0].new_zeros(len(feats[0]), 0, 4)
-            return NeighbourFrame(feats, boxes_xyxy.detach(), frame_id)
+            if not self.reads_neighbour_boxes:
+                return NeighbourFrame(feats, feats[0].new_zeros(len(feats[0]), 0, 4),
+                                      frame_id=frame_id)
+            if frame is None:
+                raise ValueError(f'roi_source=\'matched\' reads the neighbour\'s base '
+                                 f'objects: remember() needs the frame\'s FrameObjects')
+            if self.local_features != NEIGHBOUR_EMBEDS:
+                return NeighbourFrame(feats, frame.boxes_xyxy.detach(), frame_id=frame_id)
+            return NeighbourFrame(feats, frame.boxes_xyxy.detach(),
+                                  adapter.box_embeds(frame).detach(), frame_id)
 
     def extract_rois(self, feats: Sequence[Tensor], rois: Tensor) -> Tensor:
         """R: (B*N, C, S, S) RoI features of the (B*N, 5) rois on a neighbour's levels."""
@@ -207,6 +244,7 @@ class StepwiseGLAHead(BaseModule):
         with record_function(HEAD):
             img_wh = image_wh(frame)
             embeds, boxes, logits = frame.embeds, frame.boxes, frame.logits
+            base_embeds = embeds.detach()  # dE_0: an unmatched object's own reference
             boxes_xyxy = frame.boxes_xyxy  # B_0 in pixels, as the adapter gives it
             prev_probs = prev_scores = None  # of stage i - 1, kept for the stop criterion
             weighted = self.stop_on != 'scores'  # the stop weighs objects by their scores
@@ -216,14 +254,18 @@ class StepwiseGLAHead(BaseModule):
                     raise ValueError(f'neighbour has {len(neighbour.feats)} feature levels, '
                                      f'the roi_extractor samples {self.num_levels}')
                 with record_function(f'{STAGE}{i + 1}'):
-                    with record_function(ROI_EXTRACTION):
-                        rois = self.neighbour_rois(i, boxes_xyxy, neighbour, img_wh)
-                        roi_feats = self.extract_rois(neighbour.feats, rois)
-                        if self.local_features == 'base_head':
-                            with torch.no_grad():  # frozen, and its input needs no grad
-                                roi_feats = adapter.embed_rois(roi_feats)
+                    if self.local_features == NEIGHBOUR_EMBEDS:
+                        with record_function(NEIGHBOUR_MATCH):
+                            local = self.matched_embeds(boxes_xyxy, neighbour, base_embeds)
+                    else:
+                        with record_function(ROI_EXTRACTION):
+                            rois = self.neighbour_rois(i, boxes_xyxy, neighbour, img_wh)
+                            local = self.extract_rois(neighbour.feats, rois)
+                            if self.local_features == 'base_head':
+                                with torch.no_grad():  # frozen, and its input needs no grad
+                                    local = adapter.embed_rois(local)
                     new_embeds, new_logits, deltas = self.stages[i](
-                        embeds, roi_feats, adapter.base_classifier, padding)
+                        embeds, local, adapter.base_classifier, padding)
                     with record_function(BOX_CONVERSION):
                         # as Deformable DETR's refinement: no gradient across stages
                         prev_boxes, prev_xyxy = boxes.detach(), boxes_xyxy
@@ -255,15 +297,38 @@ class StepwiseGLAHead(BaseModule):
                     embeds, logits, prev_probs, prev_scores = new_embeds, new_logits, probs, scores
         return outputs
 
+    def best_matches(self, boxes_xyxy: Tensor,
+                     neighbour: NeighbourFrame) -> Tuple[Tensor, Tensor]:
+        """For each current box (B, N, 4), the neighbour's box (of its B, M) that overlaps
+        it best: IoU (B, N) and index (B, N); IoU 0 where the neighbour has no box."""
+        nb_boxes = neighbour.boxes_xyxy
+        if nb_boxes.shape[1] == 0:
+            zeros = boxes_xyxy.new_zeros(boxes_xyxy.shape[:2])
+            return zeros, zeros.long()
+        iou = torch.stack([bbox_overlaps(cur, nb) for cur, nb in
+                           zip(boxes_xyxy.detach(), nb_boxes)])  # (B, N, M)
+        return iou.max(-1)
+
+    def matched_embeds(self, boxes_xyxy: Tensor, neighbour: NeighbourFrame,
+                       own_embeds: Tensor) -> Tensor:
+        """L_i for 'neighbour_embeds': (B*N, D), the neighbour's embedding (B, M, D) of the
+        box matching each current box, the object's own ``own_embeds`` (B, N, D) where the
+        best IoU is below ``match_iou_thr``."""
+        best_iou, best = self.best_matches(boxes_xyxy, neighbour)
+        if neighbour.boxes_xyxy.shape[1] == 0:
+            return own_embeds.flatten(0, 1)
+        d = own_embeds.shape[-1]
+        matched = torch.gather(neighbour.embeds, 1, best[..., None].expand(-1, -1, d))
+        local = torch.where((best_iou >= self.match_iou_thr)[..., None], matched, own_embeds)
+        return local.flatten(0, 1)
+
     def neighbour_rois(self, stage: int, boxes_xyxy: Tensor, neighbour: NeighbourFrame,
                        img_wh: Optional[Tensor] = None) -> Tensor:
         """Boxes where stage ``stage`` looks in the neighbour: (B*N, 5) rois, batch index
         first; clipped to ``img_wh`` (B, 1, 4: w, h, w, h of each image) when given."""
         glimpse = scale_boxes(boxes_xyxy.detach(), self.glimpse_scales[stage])
-        if self.roi_source == 'matched':
-            iou = torch.stack([bbox_overlaps(cur, nb) for cur, nb in
-                               zip(boxes_xyxy, neighbour.boxes_xyxy)])  # (B, N, M)
-            best_iou, best = iou.max(-1)
+        if self.roi_source == 'matched' and neighbour.boxes_xyxy.shape[1]:
+            best_iou, best = self.best_matches(boxes_xyxy, neighbour)
             matched = torch.gather(neighbour.boxes_xyxy, 1, best[..., None].expand(-1, -1, 4))
             glimpse = torch.where((best_iou >= self.match_iou_thr)[..., None], matched, glimpse)
         if img_wh is not None:

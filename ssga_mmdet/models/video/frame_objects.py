@@ -1,6 +1,6 @@
 """What the head exchanges with the base detector and the memory, per frame."""
 from dataclasses import dataclass, field
-from typing import Tuple
+from typing import Optional, Tuple
 
 from torch import Tensor
 
@@ -31,10 +31,13 @@ class FrameObjects:
 class NeighbourFrame:
     """A past frame as a stage needs it: its features and its own base detections.
 
-    feats: levels as in FrameObjects.feats, each (B, C, h, w).
-    boxes_xyxy: (B, M, 4) its base boxes in input pixels (for ``roi_source='matched'``).
+    feats: levels as in FrameObjects.feats, each (B, C, h, w); none when the stages read no
+        RoI in it (``local_features='neighbour_embeds'``).
+    boxes_xyxy: (B, M, 4) its base boxes B_0 in input pixels (for ``roi_source='matched'``).
+    embeds: (B, M, D) the base's embeddings of those boxes (``'neighbour_embeds'`` only).
     frame_id: its frame index in the video (-1 when unknown, e.g. a training reference).
     """
     feats: Tuple[Tensor, ...]
     boxes_xyxy: Tensor
+    embeds: Optional[Tensor] = None
     frame_id: int = -1

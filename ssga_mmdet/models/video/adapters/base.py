@@ -53,6 +53,12 @@ class DetectorAdapter(metaclass=ABCMeta):
         box head, for families that have one (``StepwiseGLAHead(local_features='base_head')``)."""
         raise NotImplementedError(f'{type(self).__name__} has no box head that embeds RoIs')
 
+    def box_embeds(self, frame: FrameObjects) -> Tensor:
+        """(B, N, D): the base's embedding of each of the frame's boxes B_0, what
+        ``local_features='neighbour_embeds'`` keeps of a frame. dE_0 itself where the
+        embedding is what predicted B_0 (a DETR query's decoder state)."""
+        return frame.embeds
+
     @abstractmethod
     def to_xyxy(self, boxes: Tensor, frame: FrameObjects) -> Tensor:
         """(B, N, 4) boxes in the adapter's parametrisation -> absolute input-pixel x1y1x2y2."""

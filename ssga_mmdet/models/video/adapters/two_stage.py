@@ -220,6 +220,14 @@ class TwoStageAdapter(DetectorAdapter):
             roi_feats = roi_head.shared_head(roi_feats)
         return shared_fc_features(self.head, roi_feats)
 
+    def box_embeds(self, frame: FrameObjects) -> Tensor:
+        """dE_0 describes the head's input RoI (the proposal), not the B_0 regressed from it:
+        B_0 embedded by the same box head (``embed_rois``), one RoI pass per frame."""
+        b, n, _ = frame.boxes_xyxy.shape
+        with torch.no_grad():
+            rois = bbox2roi(list(frame.boxes_xyxy.detach()))
+            return self.embed_rois(self.roi_features(frame.feats, rois)).view(b, n, -1)
+
     def _roi_feats(self, stage: int, feats: Tuple[Tensor, ...], rois: Tensor) -> Tensor:
         extractor = self._stages[stage][0]
         x = extractor(feats[:extractor.num_inputs], rois)
