@@ -17,7 +17,7 @@ from mmdet.structures.bbox import bbox_overlaps
 import ssga_mmdet  # noqa: F401
 from ssga_mmdet.models.ssga.global_local_stage import (GlobalLocalStage, RoIProjection,
                                                        cross_attention)
-from ssga_mmdet.models.ssga.roi_sampler import GatherRoIAlign, one_pixel_table, pixel_table
+from ssga_mmdet.models.video.roi_sampler import GatherRoIAlign, one_pixel_table, pixel_table
 
 sys.path.insert(0, str(Path(__file__).parent))
 from tiny_models import tiny_detector_cfg  # noqa: E402
@@ -44,7 +44,7 @@ def random_rois(num, batch, size, gen):
 
 @pytest.mark.parametrize('aligned', [True, False])
 @pytest.mark.parametrize('strides', [(4, 8, 16, 32), (16, )])
-@pytest.mark.parametrize('sampling_ratio,out_size', [(2, 7), (1, 5)])
+@pytest.mark.parametrize('sampling_ratio,out_size', [(2, 7), (1, 5), (0, 7)])
 def test_gather_roi_align_equals_mmcv_roi_align(aligned, strides, sampling_ratio, out_size):
     gen = torch.Generator().manual_seed(0)
     reference = extractor(strides, aligned, sampling_ratio, out_size)
@@ -64,7 +64,7 @@ def test_gather_roi_align_equals_mmcv_roi_align(aligned, strides, sampling_ratio
 
 
 def test_gather_roi_align_refuses_what_it_does_not_compute():
-    for cfg in (dict(type='RoIAlign', output_size=7, sampling_ratio=0),
+    for cfg in (dict(type='RoIAlign', output_size=7, sampling_ratio=-1),
                 dict(type='RoIAlign', output_size=7, sampling_ratio=2, pool_mode='max'),
                 dict(type='RoIPool', output_size=7)):
         ext = MODELS.build(dict(type='SingleRoIExtractor', out_channels=16,

@@ -25,7 +25,7 @@ from torch.profiler import record_function
 
 from ..video.frame_objects import FrameObjects, NeighbourFrame
 from .global_local_stage import NEIGHBOUR_EMBEDS, GlobalLocalStage
-from .roi_sampler import GatherRoIAlign, one_pixel_table
+from ..video.roi_sampler import GatherRoIAlign, one_pixel_table
 
 ROI_SOURCES = ('glimpse', 'matched')
 ROI_ALIGNS = ('gather', 'mmcv')
@@ -87,7 +87,7 @@ class StepwiseGLAHead(BaseModule):
             'gather' (``GatherRoIAlign``: one weighted gather over the channel-last pixels
             of all levels, which ``remember`` stores once per frame) or 'mmcv' (the
             ``roi_extractor`` module itself, one mmcv RoIAlign call per level). 'gather'
-            needs RoIAlign layers with avg pooling and a fixed ``sampling_ratio``.
+            needs RoIAlign layers with avg pooling.
         test_cfg (dict): ``delta`` (stop once stage i's and stage i-1's outputs agree more
             than this, see ``agreement``: 1.0 runs every stage, -1.0 only the first one),
             ``stop_on`` (which outputs: 'scores', the class probabilities of stage i and
@@ -305,9 +305,7 @@ class StepwiseGLAHead(BaseModule):
         if nb_boxes.shape[1] == 0:
             zeros = boxes_xyxy.new_zeros(boxes_xyxy.shape[:2])
             return zeros, zeros.long()
-        iou = torch.stack([bbox_overlaps(cur, nb) for cur, nb in
-                           zip(boxes_xyxy.detach(), nb_boxes)])  # (B, N, M)
-        return iou.max(-1)
+        return bbox_overlaps(boxes_xyxy.detach(), nb_boxes).max(-1)  # of (B, N, M)
 
     def matched_embeds(self, boxes_xyxy: Tensor, neighbour: NeighbourFrame,
                        own_embeds: Tensor) -> Tensor:

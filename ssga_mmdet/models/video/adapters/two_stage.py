@@ -38,6 +38,7 @@ from mmengine.structures import InstanceData
 from torch import Tensor, nn
 
 from ..frame_objects import FrameObjects
+from ..roi_sampler import GatherRoIAlign
 from .base import DetectorAdapter
 
 STAGE_TARGETS = ('rois', 'stage_input')
@@ -90,6 +91,11 @@ class TwoStageAdapter(DetectorAdapter):
             rcnn_train_cfg = roi_head.train_cfg
         head = self.head
         check_bbox_head(head)
+        # box_embeds' RoIs, once per frame: mmcv's CPU RoIAlign loops value by value, the
+        # gather computes the same numbers at a fraction of its time (roi_sampler.py)
+        extractor = self._stages[-1][0]
+        self._box_roi_align = (GatherRoIAlign(extractor)
+                               if GatherRoIAlign.unsupported(extractor) is None else None)
         self.embed_dims = head.shared_out_channels
         self.cls_out_channels = head.fc_cls.out_features  # num_classes + 1
         # The paper finetunes the classification heads: every cascade stage's fc_cls.
@@ -226,7 +232,11 @@ class TwoStageAdapter(DetectorAdapter):
         b, n, _ = frame.boxes_xyxy.shape
         with torch.no_grad():
             rois = bbox2roi(list(frame.boxes_xyxy.detach()))
-            return self.embed_rois(self.roi_features(frame.feats, rois)).view(b, n, -1)
+            if self._box_roi_align is None:
+                roi_feats = self.roi_features(frame.feats, rois)
+            else:
+                roi_feats = self._box_roi_align(frame.feats, rois)
+            return self.embed_rois(roi_feats).view(b, n, -1)
 
     def _roi_feats(self, stage: int, feats: Tuple[Tensor, ...], rois: Tensor) -> Tensor:
         extractor = self._stages[stage][0]

@@ -56,8 +56,10 @@ def pixel_table(feats: Sequence[Tensor]) -> Tensor:
 class GatherRoIAlign(nn.Module):
     """Args:
         extractor: an mmdet ``SingleRoIExtractor`` whose layers are mmcv ``RoIAlign`` with
-            ``pool_mode='avg'`` and ``sampling_ratio > 0`` (its settings are read, not its
-            forward); ``supports(extractor)`` says whether it is one.
+            ``pool_mode='avg'`` (its settings are read, not its forward); ``unsupported``
+            says why an extractor is not one. ``sampling_ratio`` 0 (mmdet's R-CNN default)
+            samples ceil(bin size) points per bin and axis, as mmcv does, each RoI its own
+            count: the bags are padded to the largest count with zero weights.
     """
 
     def __init__(self, extractor: nn.Module):
@@ -84,10 +86,13 @@ class GatherRoIAlign(nn.Module):
                 return f'roi_layer {type(layer).__name__} is not RoIAlign'
             if layer.output_size[0] != layer.output_size[1]:
                 return f'RoIAlign output_size {layer.output_size} is not square'
-            if getattr(layer, 'pool_mode', 'avg') != 'avg' or layer.sampling_ratio <= 0:
-                return (f'RoIAlign(pool_mode={layer.pool_mode!r}, sampling_ratio='
-                        f'{layer.sampling_ratio}): only avg pooling with a fixed '
-                        f'sampling_ratio > 0')
+            if getattr(layer, 'pool_mode', 'avg') != 'avg':
+                return f'RoIAlign(pool_mode={layer.pool_mode!r}): only avg pooling'
+            if layer.sampling_ratio < 0:
+                return f'RoIAlign(sampling_ratio={layer.sampling_ratio}): 0 or more'
+        if len({(lay.sampling_ratio, lay.aligned, tuple(lay.output_size))
+                for lay in extractor.roi_layers}) > 1:
+            return 'RoIAlign layers with different settings per level'
         return None
 
     def map_levels(self, rois: Tensor) -> Tensor:
@@ -131,33 +136,44 @@ class GatherRoIAlign(nn.Module):
         height ``wh`` whose pixels of the roi's image start at row ``first`` (M,) of the
         pixel table: (M*S*S, 4*r*r) pixel-table rows and their weights, as mmcv's
         ``roi_align`` CPU/CUDA kernels place and weigh the r x r bilinear samples of each bin
-        (and average them)."""
-        r, (size, _) = self.sampling_ratio, self.output_size
+        (and average them): r = ``sampling_ratio``, or the largest of the RoIs' own counts
+        when it is 0 (adaptive)."""
+        size = self.output_size[0]
         boxes = rois[:, 1:] * scale - (0.5 if self.aligned else 0.0)
         start = boxes[:, :2]
         extent = boxes[:, 2:] - start
         if not self.aligned:  # mmcv's legacy mode: rois at least one pixel wide
             extent = extent.clamp(min=1)
-        idx, wts = _axis_samples(start, extent / size, size, r, wh)  # (M, 2, S, r, 2)
+        if self.sampling_ratio > 0:
+            counts = torch.full_like(extent, self.sampling_ratio)
+        else:  # mmcv: ceil(roi extent / bins) samples per bin along each axis
+            counts = torch.ceil(extent / size)
+        r = max(int(counts.max()), 1)
+        idx, wts = _axis_samples(start, extent / size, size, counts, r, wh)  # (M, 2, S, r, 2)
         m = len(rois)
         # (M, Sy, Sx, ry, 2, rx, 2): every sample's 4 corners, x and y
         rows = first.view(m, 1, 1, 1) + idx[:, 1] * wh[:, :1].long().view(m, 1, 1, 1)
         idx = rows.view(m, size, 1, r, 2, 1, 1) + idx[:, 0].reshape(m, 1, size, 1, 1, r, 2)
         wts = (wts[:, 1].reshape(m, size, 1, r, 2, 1, 1)
-               * (wts[:, 0] / (r * r)).reshape(m, 1, size, 1, 1, r, 2))
+               * wts[:, 0].reshape(m, 1, size, 1, 1, r, 2))
         return idx.reshape(m * size * size, 4 * r * r), wts.reshape(m * size * size, 4 * r * r)
 
 
-def _axis_samples(start: Tensor, bin_size: Tensor, bins: int, r: int, length: Tensor):
-    """Along the axes of a level ``length`` (M, A) pixels long: for (M, A) roi starts and
-    bin sizes, the two neighbouring pixel indices of each of the r samples of each bin and
-    their bilinear weights, (M, A, bins, r, 2) each; weights are zero for samples more than
-    one pixel outside the map, as in mmcv's ``bilinear_interpolate``."""
+def _axis_samples(start: Tensor, bin_size: Tensor, bins: int, counts: Tensor, r: int,
+                  length: Tensor):
+    """Along the axes of a level ``length`` (M, A) pixels long: for (M, A) roi starts, bin
+    sizes and sample counts per bin (at most r), the two neighbouring pixel indices of each
+    of the r sample slots of each bin and their bilinear weights divided by the count,
+    (M, A, bins, r, 2) each; weights are zero for the slots beyond an RoI's count and for
+    samples more than one pixel outside the map, as in mmcv's ``bilinear_interpolate``."""
+    slot = torch.arange(r, device=start.device, dtype=start.dtype)
+    counts = counts[..., None, None]  # (M, A, 1, 1)
     steps = (torch.arange(bins, device=start.device, dtype=start.dtype)[:, None]
-             + (torch.arange(r, device=start.device, dtype=start.dtype) + 0.5) / r)
-    pos = start[..., None, None] + steps * bin_size[..., None, None]  # (M, A, bins, r)
+             + (slot + 0.5) / counts.clamp(min=1))  # (M, A, bins, r)
+    pos = start[..., None, None] + steps * bin_size[..., None, None]
     last = length[..., None, None] - 1
-    inside = ((pos >= -1.0) & (pos <= last + 1)).to(pos.dtype)
+    inside = ((pos >= -1.0) & (pos <= last + 1) & (slot < counts)).to(pos.dtype)
+    inside = inside / counts.clamp(min=1)
     pos = pos.clamp(min=0)
     low = torch.minimum(pos.floor(), last)  # mmcv: at the last pixel both corners are it,
     before_last = low < last  # with weights 1 and 0
