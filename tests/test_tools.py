@@ -181,8 +181,11 @@ def test_get_flops_reports_the_base_and_each_stage(toy):
                for line in lines)
     for stage in (1, 2, 3, 4):
         assert any(line.startswith(f'  stage {stage}: ') for line in lines)
-    head = next(line for line in lines if line.startswith('  all 4 stages: '))
+    head = next(line for line in lines if line.startswith('  remember + all 4 stages: '))
     assert "of the base detector's FLOPs" in head
+    # the toy config embeds each frame's boxes once, when it is remembered: counted there
+    remember = next(line for line in lines if line.startswith('  remember (once per frame'))
+    assert float(remember.split(': ')[-1].split()[0]) > 0
     assert any(line.startswith('Not counted') for line in lines)
 
 

@@ -16,9 +16,9 @@ study = load_tool('tools/toy_vid_study.py')
 report = load_tool('tools/analysis_tools/toy_vid_report.py')
 
 
-def ssga_cfg(options):
+def ssga_cfg(options, config=study.SSGA_CFG):
     """The SSGA config as tools/train.py sees it with these --cfg-options."""
-    cfg = Config.fromfile(str(REPO / study.SSGA_CFG))
+    cfg = Config.fromfile(str(REPO / config))
     if options:
         parser = argparse.ArgumentParser()
         parser.add_argument('--cfg-options', nargs='+', action=DictAction)
@@ -38,8 +38,24 @@ def test_order_and_roi_variants():
     cfg = ssga_cfg(study.order_options('ascending'))
     assert cfg.model.stage_order == 'ascending'
     assert cfg.train_dataloader.dataset.pipeline[0].order == 'ascending'
-    assert ssga_cfg(study.VARIANTS['glimpse'][1]).model.ssga_head.roi_source == 'glimpse'
+    glimpse = ssga_cfg(study.VARIANTS['glimpse'][1], study.variant_config('glimpse'))
+    assert glimpse.model.ssga_head.roi_source == 'glimpse'
     assert ssga_cfg([]).model.ssga_head.roi_source == 'matched'
+
+
+@pytest.mark.parametrize('name', list(study.VARIANTS))
+def test_every_variant_builds_the_head_it_names(name):
+    """Each variant's options on its own config give a head that builds (an RoI option on
+    the shipped config, which reads no RoI, would not merge or not build)."""
+    import ssga_mmdet  # noqa: F401  (registers the head)
+    from mmdet.registry import MODELS
+    cfg = ssga_cfg(study.VARIANTS[name][1], study.variant_config(name)).model.ssga_head
+    head = MODELS.build(dict(type='StepwiseGLAHead', embed_dims=1024, cls_out_channels=4,
+                             **cfg))
+    assert head.num_stages == len(head.stages)
+    reads_rois = study.variant_config(name) == study.ROIS_CFG
+    assert (head.roi_extractor is not None) == reads_rois
+    assert reads_rois or head.local_features == 'neighbour_embeds'
 
 
 def test_single_frame_videos(tmp_path):

@@ -50,6 +50,8 @@ from concurrent.futures import ThreadPoolExecutor
 ROOT = osp.dirname(osp.dirname(osp.abspath(__file__)))
 BASE_CFG = 'configs/toy/faster-rcnn_r18-tiny_fpn_1xb8-4e_toyvid.py'
 SSGA_CFG = 'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py'
+# the same model reading its local features as RoIs of the neighbour's feature maps
+ROIS_CFG = 'configs/ssga/ssga-rois_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py'
 # glimpse scale of stage i when a model has l stages: farthest frame (stage 1) widest
 GLIMPSE_SCALES = {1: [3.0], 2: [3.0, 2.0], 3: [3.0, 2.0, 1.5], 4: [3.0, 2.0, 1.5, 1.0],
                   8: [3.0, 2.5, 2.0, 1.75, 1.5, 1.25, 1.0, 1.0]}
@@ -66,29 +68,40 @@ def order_options(order: str) -> list:
     return [f'model.stage_order={order}', f'train_dataloader.dataset.pipeline.0.order={order}']
 
 
-# trained SSGA variants: name -> (what differs from the shipped config, cfg-options)
+# trained SSGA variants: name -> (what differs from the shipped config, cfg-options[, the
+# config they apply to when not SSGA_CFG])
 VARIANTS = {
-    'ssga4': ('4 stages, descending, matched RoIs (the shipped config)', []),
+    'ssga4': ('4 stages, descending, the matched neighbour boxes\' embeddings kept from when '
+              'the neighbour was current (the shipped config)', []),
     'ssga1': ('1 stage', stages_options(1)),
     'ssga2': ('2 stages', stages_options(2)),
     'ssga3': ('3 stages', stages_options(3)),
     'ssga8': ('8 stages', stages_options(8)),
     'asc': ('ascending order', order_options('ascending')),
     'random': ('random order', order_options('random')),
-    'glimpse': ('glimpse RoIs (the enlarged current box, the paper\'s)',
-                ['model.ssga_head.roi_source=glimpse']),
+    'matched_rois': ('the matched boxes as RoIs of the neighbour\'s feature maps, embedded by '
+                     'the base box head in every stage (the enlarged current box where none '
+                     'matches)', [], ROIS_CFG),
+    'glimpse': ('glimpse RoIs (the enlarged current box, the paper\'s), base box head',
+                ['model.ssga_head.roi_source=glimpse'], ROIS_CFG),
     'rois_labels': ('stage labels from the proposals', ['model.adapter.stage_targets=rois']),
-    'roi_conv': ('local features by a grouped conv of a 5 x 5 RoI of one sample per bin (REGO\'s)',
+    'roi_conv': ('local features by a grouped conv of a 5 x 5 matched RoI of one sample per bin '
+                 '(REGO\'s)',
                  ['model.ssga_head.local_features=roi_conv',
                   'model.ssga_head.roi_extractor.roi_layer.output_size=5',
-                  'model.ssga_head.roi_extractor.roi_layer.sampling_ratio=1']),
+                  'model.ssga_head.roi_extractor.roi_layer.sampling_ratio=1'], ROIS_CFG),
     'wide_stage': ('the paper\'s stage: 256-d, sigma on the combined embedding, MLP N_box, '
-                   'grouped conv of a 7 x 7 RoI of 2 x 2 samples',
+                   'grouped conv of a 7 x 7 matched RoI of 2 x 2 samples',
                    ['model.ssga_head.hidden_dims=256', 'model.ssga_head.sigma_in_hidden=False',
                     'model.ssga_head.linear_reg=False', 'model.ssga_head.local_features=roi_conv',
                     'model.ssga_head.roi_extractor.roi_layer.output_size=7',
-                    'model.ssga_head.roi_extractor.roi_layer.sampling_ratio=2']),
+                    'model.ssga_head.roi_extractor.roi_layer.sampling_ratio=2'], ROIS_CFG),
 }
+
+
+def variant_config(name: str) -> str:
+    """The config a trained variant's cfg-options apply to."""
+    return VARIANTS[name][2] if len(VARIANTS[name]) > 2 else SSGA_CFG
 DELTAS = (0.9, 0.8, 0.7, 0.5)
 TEST_CFG = 'model.ssga_head.test_cfg'  # the one home of delta, max_stages, stop_on
 
@@ -182,14 +195,15 @@ class Study:
         if variant == 'base':
             self.train_config('base', BASE_CFG, [], threads)
         else:
-            self.train_config(variant, SSGA_CFG, VARIANTS[variant][1] + [
+            self.train_config(variant, variant_config(variant), VARIANTS[variant][1] + [
                 f'load_from={self.checkpoint("base")}'], threads)
 
     def test(self, run: str, variant: str, options: list, val: str, threads: int) -> None:
         if variant == 'base':
             self.score(run, BASE_CFG, 'base', options, val, threads)
         else:
-            self.score(run, SSGA_CFG, variant, VARIANTS[variant][1] + options, val, threads)
+            self.score(run, variant_config(variant), variant, VARIANTS[variant][1] + options,
+                       val, threads)
 
     def train_config(self, name: str, cfg: str, options: list, threads: int) -> None:
         """``tools/train.py cfg`` into ``<out>/<name>`` on this dataset (no validation),
@@ -292,7 +306,8 @@ def main(args) -> None:
                        data_seeds=list(args.data_seeds),
                        datasets={str(st.data_seed): osp.relpath(st.out, main_study.out)
                                  for st in studies},
-                       variants={k: dict(zip(('what', 'cfg_options'), v))
+                       variants={k: dict(what=v[0], cfg_options=v[1],
+                                         config=variant_config(k))
                                  for k, v in VARIANTS.items()},
                        seconds_per_step={k: v for st in studies for k, v in
                                          ((f'seed{st.data_seed}/{n}', t)

@@ -4,7 +4,9 @@
 # conv (a DETR has no box head to embed them with), at a DETR's learning rate (mmdet's DINO
 # trains at 1e-4, the paper finetunes at 2e-4): at the Faster R-CNN recipe's 5e-4 the stages'
 # training losses on DINO did not fall, and higher rates lost the base's accuracy.
-_base_ = ['./ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py']
+# A neighbour query's own decoder state as L_i (`local_features='neighbour_embeds'`, the toy
+# Faster R-CNN's) lost clean-frame AP on DINO where the grouped conv did not.
+_base_ = ['./ssga-rois_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py']
 
 model = dict(
     # the whole base comes from load_from: its backbone's own start is not read

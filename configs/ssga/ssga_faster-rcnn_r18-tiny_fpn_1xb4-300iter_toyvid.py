@@ -17,30 +17,25 @@ model = dict(
         num_stages=num_stages,
         num_heads=8,
         # The lean stage: aggregation in 128-d with sigma in that width and a linear N_box
-        # (tools/analysis_tools/get_flops.py --shape 128 128 counts it). The neighbour's RoI
-        # is embedded by the base's own frozen box head (so it takes the RoI that head reads,
-        # 7 x 7 at 64 channels) rather than by a new grouped conv learnt on the 96 finetune
-        # videos alone: on every study dataset that conv's stages grew more confident on val
-        # frames where they were no more accurate (stage_diagnostics.py), and the base head's
-        # features gained more on degraded frames and lost less on clean ones, at the price
-        # of the head's FCs per stage (the study report's "Stage labels and local features"
-        # and "Speed").
+        # (tools/analysis_tools/get_flops.py --shape 128 128 counts it).
         hidden_dims=128,
         sigma_in_hidden=True,
         linear_reg=True,
-        local_features='base_head',
-        roi_extractor=dict(
-            type='SingleRoIExtractor',
-            roi_layer=dict(type='RoIAlign', output_size=7, sampling_ratio=2),
-            out_channels=64,
-            featmap_strides=[4, 8, 16, 32]),
-        # Stage i reads the neighbour's own base box that overlaps the current box best (the
-        # enlarged glimpse only where none reaches IoU 0.5): the base head then embeds an RoI
-        # of the kind it was trained on, the object as the base saw it in that frame. Against
-        # the glimpse it gained on degraded and clean frames on every study dataset (the
-        # study's `glimpse` ablation).
-        glimpse_scales=(3.0, 2.0, 1.5, 1.0),
+        # L_i: the base's own frozen box head's embedding of the neighbour's base box that
+        # overlaps the current box best (the current object's own embedding where none
+        # reaches IoU 0.5), computed once, when the neighbour was the current frame; the
+        # memory keeps each frame's 100 boxes and embeddings, no feature map. The base head's
+        # embedding rather than a new grouped conv learnt on the 96 finetune videos alone: on
+        # every study dataset that conv's stages grew more confident on val frames where
+        # they were no more accurate (stage_diagnostics.py); the neighbour's matched box
+        # rather than the enlarged current box (the paper's glimpse): an RoI of the kind that
+        # head was trained on, which gained on degraded and clean frames on every dataset.
+        # The same embeddings taken per stage from the neighbour's feature maps are
+        # ./ssga-rois_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py (the study's RoI
+        # ablations: "matched_rois", "glimpse", "roi_conv").
+        local_features='neighbour_embeds',
         roi_source='matched',
+        roi_extractor=None,
         ffn_ratio=2,
         test_cfg=dict(delta=0.9, stop_on='scores', max_stages=None)))
 # The base detector's checkpoint (step 1); tools/run_toy_demo.sh passes it.

@@ -572,22 +572,29 @@ def write_report(study_dir: str) -> str:
                'Dynamic stop', right=('mean stages', [runs.stages(run_d[d]) for d in deltas]))
 
     # 6. RoI source
-    out += ['## 6. Where stage i samples the neighbour: glimpse vs matched RoIs', '',
-            table(['RoI source', 'mAP', 'AP50', 'AP75', 'AP50 degraded', 'AP50 clean'],
+    out += ['## 6. What stage i reads of the neighbour', '',
+            'The shipped model reads the base box head\'s embedding of the neighbour\'s base box '
+            'that overlaps the current box best, kept from when the neighbour was the current '
+            'frame (the current object\'s own embedding where no box reaches IoU 0.5); '
+            '`matched_rois` embeds the same boxes again in every stage from the neighbour\'s '
+            'feature maps (the enlarged current box where none matches); `glimpse` embeds the '
+            'enlarged current box (the paper\'s RoI).', '',
+            table(['local features', 'mAP', 'AP50', 'AP75', 'AP50 degraded', 'AP50 clean'],
                   [[label, runs.metric(run), runs.metric(run, 'bbox_mAP_50'),
                     runs.metric(run, 'bbox_mAP_75'), runs.metric(run, 'bbox_mAP_50', 'degraded'),
                     runs.metric(run, 'bbox_mAP_50', 'clean')]
-                   for label, run in (('matched (shipped)', 'ssga4_all'),
-                                      ('glimpse', 'glimpse_all'))]),
+                   for label, run in (('matched boxes, kept embeddings (shipped)', 'ssga4_all'),
+                                      ('matched RoIs, embedded per stage', 'matched_rois_all'),
+                                      ('glimpse RoIs, embedded per stage', 'glimpse_all'))]),
             '']
 
     # 7. What a stage learns from: its labels and the neighbour's features
     out += ['## 7. Stage labels and local features', '',
             'Two-stage stages are labelled on the box they refine, B_{i-1} (Cascade R-CNN, '
             'the default), or on the proposals the base classified (`model.adapter.'
-            'stage_targets=rois`); the neighbour\'s RoI reaches a stage embedded by the base\'s '
-            'frozen box head (the toy config\'s) or through a new grouped conv (REGO\'s, '
-            '`model.ssga_head.local_features=roi_conv`).', '',
+            'stage_targets=rois`); the neighbour\'s matched box reaches a stage embedded by the '
+            'base\'s frozen box head (the toy config\'s) or, as an RoI, through a new grouped '
+            'conv (REGO\'s, `local_features=roi_conv` on the RoI-reading config).', '',
             variants_table(runs, 'variant', (('B_{i-1} labels, base box head (shipped)',
                                               'ssga4_all'),
                                              ('proposal labels', 'rois_labels_all'),
