@@ -21,6 +21,13 @@ Collections:
     URL: ssga_mmdet/models/ssga/ssga_video_detector.py
     Version: v0.1.0
 Models:
+- Name: ssga-rois_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid
+  In Collection: SSGA-Net
+  Config: configs/ssga/ssga-rois_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py
+  Metadata:
+    Training Data: ToyVID
+    Iterations: 300
+  Weights: not released
 - Name: ssga_conditional-detr_r50_8xb1-7e_imagenetvid
   In Collection: SSGA-Net
   Config: configs/ssga/ssga_conditional-detr_r50_8xb1-7e_imagenetvid.py
@@ -75,11 +82,11 @@ Models:
   - Task: Video Object Detection
     Dataset: ToyVID
     Metrics:
-      box AP: 24.3
-      box AP@0.5: 39.2
+      box AP: 24.0
+      box AP@0.5: 39.1
       box AP@0.5 (degraded frames): 30.3
-      box AP@0.5 (clean frames): 43.2
-      VID AP@0.5: 39.7
+      box AP@0.5 (clean frames): 42.9
+      VID AP@0.5: 40.0
   Weights: not released
 - Name: ssga_faster-rcnn_r50_fpn_8xb1-7e_imagenetvid
   In Collection: SSGA-Net
