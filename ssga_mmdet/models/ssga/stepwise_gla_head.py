@@ -13,7 +13,7 @@ detections reads, the class probabilities, unweighted: a frame stops once no pro
 any of its objects moves by more than 1 - delta (the study report has the numbers for all
 three rules).
 """
-from typing import List, Optional, Sequence, Tuple
+from typing import List, Optional, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -297,38 +297,32 @@ class StepwiseGLAHead(BaseModule):
                     embeds, logits, prev_probs, prev_scores = new_embeds, new_logits, probs, scores
         return outputs
 
-    def best_matches(self, boxes_xyxy: Tensor,
-                     neighbour: NeighbourFrame) -> Tuple[Tensor, Tensor]:
-        """For each current box (B, N, 4), the neighbour's box (of its B, M) that overlaps
-        it best: IoU (B, N) and index (B, N); IoU 0 where the neighbour has no box."""
-        nb_boxes = neighbour.boxes_xyxy
-        if nb_boxes.shape[1] == 0:
-            zeros = boxes_xyxy.new_zeros(boxes_xyxy.shape[:2])
-            return zeros, zeros.long()
-        return bbox_overlaps(boxes_xyxy.detach(), nb_boxes).max(-1)  # of (B, N, M)
+    def matched(self, boxes_xyxy: Tensor, neighbour: NeighbourFrame, values: Tensor,
+                fallback: Tensor) -> Tensor:
+        """(B, N, F): for each current box (B, N, 4), the row of the neighbour's ``values``
+        (B, M, F: its boxes or their embeddings) of its box that overlaps it best, or the
+        ``fallback`` row (B, N, F) where that IoU is below ``match_iou_thr`` or the
+        neighbour has no box."""
+        if neighbour.boxes_xyxy.shape[1] == 0:
+            return fallback
+        best_iou, best = bbox_overlaps(boxes_xyxy.detach(), neighbour.boxes_xyxy).max(-1)
+        picked = torch.gather(values, 1, best[..., None].expand(-1, -1, values.shape[-1]))
+        return torch.where((best_iou >= self.match_iou_thr)[..., None], picked, fallback)
 
     def matched_embeds(self, boxes_xyxy: Tensor, neighbour: NeighbourFrame,
                        own_embeds: Tensor) -> Tensor:
         """L_i for 'neighbour_embeds': (B*N, D), the neighbour's embedding (B, M, D) of the
-        box matching each current box, the object's own ``own_embeds`` (B, N, D) where the
-        best IoU is below ``match_iou_thr``."""
-        best_iou, best = self.best_matches(boxes_xyxy, neighbour)
-        if neighbour.boxes_xyxy.shape[1] == 0:
-            return own_embeds.flatten(0, 1)
-        d = own_embeds.shape[-1]
-        matched = torch.gather(neighbour.embeds, 1, best[..., None].expand(-1, -1, d))
-        local = torch.where((best_iou >= self.match_iou_thr)[..., None], matched, own_embeds)
-        return local.flatten(0, 1)
+        box matching each current box, the object's own ``own_embeds`` (B, N, D) where none
+        matches."""
+        return self.matched(boxes_xyxy, neighbour, neighbour.embeds, own_embeds).flatten(0, 1)
 
     def neighbour_rois(self, stage: int, boxes_xyxy: Tensor, neighbour: NeighbourFrame,
                        img_wh: Optional[Tensor] = None) -> Tensor:
         """Boxes where stage ``stage`` looks in the neighbour: (B*N, 5) rois, batch index
         first; clipped to ``img_wh`` (B, 1, 4: w, h, w, h of each image) when given."""
         glimpse = scale_boxes(boxes_xyxy.detach(), self.glimpse_scales[stage])
-        if self.roi_source == 'matched' and neighbour.boxes_xyxy.shape[1]:
-            best_iou, best = self.best_matches(boxes_xyxy, neighbour)
-            matched = torch.gather(neighbour.boxes_xyxy, 1, best[..., None].expand(-1, -1, 4))
-            glimpse = torch.where((best_iou >= self.match_iou_thr)[..., None], matched, glimpse)
+        if self.roi_source == 'matched':
+            glimpse = self.matched(boxes_xyxy, neighbour, neighbour.boxes_xyxy, glimpse)
         if img_wh is not None:
             glimpse = torch.minimum(glimpse.clamp(min=0), img_wh)
         b, n, _ = glimpse.shape
