@@ -63,6 +63,35 @@ def test_gather_roi_align_equals_mmcv_roi_align(aligned, strides, sampling_ratio
     assert gather(feats, rois[:0]).shape == (0, 16, out_size, out_size)
 
 
+@pytest.mark.parametrize('sampling_ratio', [2, 0])
+def test_gather_roi_extractor_has_mmdets_features_and_feature_gradients(sampling_ratio):
+    gen = torch.Generator().manual_seed(1)
+    strides = (4, 8, 16, 32)
+    reference = extractor(strides, sampling_ratio=sampling_ratio)
+    cfg = dict(type='GatherRoIExtractor', out_channels=16, featmap_strides=list(strides),
+               roi_layer=dict(type='RoIAlign', output_size=7, sampling_ratio=sampling_ratio))
+    gather = MODELS.build(cfg)  # registered in mmdet's MODELS: a config switches to it
+    assert not list(gather.parameters())  # nothing to load: checkpoints are the same
+    feats = [torch.randn(2, 16, 96 // s, 128 // s, generator=gen) for s in strides]
+    rois = random_rois(150, 2, 110, gen)
+    upstream = torch.randn(150, 16, 7, 7, generator=gen)
+    outputs, grads = [], []
+    for module in (reference, gather):
+        leaves = [f.clone().requires_grad_() for f in feats]
+        out = module(tuple(leaves), rois)
+        (out * upstream).sum().backward()
+        outputs.append(out.detach())
+        grads.append([leaf.grad for leaf in leaves])
+    torch.testing.assert_close(outputs[1], outputs[0], atol=1e-5, rtol=1e-5)
+    assert sum(g.abs().sum() for g in grads[0]) > 0
+    for got, expected in zip(grads[1], grads[0]):
+        torch.testing.assert_close(got, expected, atol=1e-4, rtol=1e-4)
+    with torch.no_grad():  # no graph: the plain gather
+        torch.testing.assert_close(gather(tuple(feats), rois), outputs[0], atol=1e-5, rtol=1e-5)
+    with pytest.raises(ValueError, match='roi_scale_factor'):
+        gather(tuple(feats), rois, roi_scale_factor=1.5)
+
+
 def test_gather_roi_align_refuses_what_it_does_not_compute():
     for cfg in (dict(type='RoIAlign', output_size=7, sampling_ratio=-1),
                 dict(type='RoIAlign', output_size=7, sampling_ratio=2, pool_mode='max'),

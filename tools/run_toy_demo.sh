@@ -26,8 +26,10 @@ fi
 
 if [ -z "$(last_ckpt "$out/base")" ]; then
     echo "== step 1: training the single-frame base detector ($base_cfg)"
+    # mmdet's RoI extractor computed by the plugin's gather: the same features and gradients,
+    # training about 1.6x faster on the CPU (scored below as the config says, with mmcv's op)
     "$py" tools/train.py "$base_cfg" --work-dir "$out/base" --cfg-options "${data_opts[@]}" \
-        "${no_val[@]}"
+        "${no_val[@]}" model.roi_head.bbox_roi_extractor.type=GatherRoIExtractor
 fi
 base_ckpt=$(last_ckpt "$out/base")
 

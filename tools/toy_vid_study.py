@@ -49,6 +49,10 @@ from concurrent.futures import ThreadPoolExecutor
 
 ROOT = osp.dirname(osp.dirname(osp.abspath(__file__)))
 BASE_CFG = 'configs/toy/faster-rcnn_r18-tiny_fpn_1xb8-4e_toyvid.py'
+# The base trains with mmdet's RoI extractor computed by the plugin's gather (same features
+# and gradients, its training about 1.6x faster on the CPU); it is scored and timed as its
+# config says, with mmcv's RoIAlign.
+BASE_TRAIN_OPTIONS = ['model.roi_head.bbox_roi_extractor.type=GatherRoIExtractor']
 SSGA_CFG = 'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py'
 # the same model reading its local features as RoIs of the neighbour's feature maps
 ROIS_CFG = 'configs/ssga/ssga-rois_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py'
@@ -193,7 +197,7 @@ class Study:
 
     def _train(self, variant: str, threads: int) -> None:
         if variant == 'base':
-            self.train_config('base', BASE_CFG, [], threads)
+            self.train_config('base', BASE_CFG, BASE_TRAIN_OPTIONS, threads)
         else:
             self.train_config(variant, variant_config(variant), VARIANTS[variant][1] + [
                 f'load_from={self.checkpoint("base")}'], threads)

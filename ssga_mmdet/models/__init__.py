@@ -7,9 +7,10 @@ from .layers import SMCATransformerDecoder, SMCATransformerDecoderLayer
 from .rescoring import OnlineBoxRescoring, SingleFrameVideoDetector
 from .selsa import SELSAAggregator, SELSAHead, SELSAVideoDetector
 from .ssga import SSGAVideoDetector, StepwiseGLAHead
-from .video import FrameMemory, FrameObjects, NeighbourFrame, build_adapter
+from .video import (FrameMemory, FrameObjects, GatherRoIExtractor, NeighbourFrame,
+                    build_adapter)
 
-__all__ = ['FrameMemory', 'FrameObjects', 'NeighbourFrame', 'SMCADETR', 'SMCADETRHead',
+__all__ = ['FrameMemory', 'GatherRoIExtractor', 'FrameObjects', 'NeighbourFrame', 'SMCADETR', 'SMCADETRHead',
            'SMCATransformerDecoder', 'SMCATransformerDecoderLayer', 'SSGAVideoDetector',
            'StepwiseGLAHead', 'build_adapter', 'OnlineBoxRescoring', 'SingleFrameVideoDetector',
            'SELSAAggregator', 'SELSAHead', 'SELSAVideoDetector']

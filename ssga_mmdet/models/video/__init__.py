@@ -4,6 +4,7 @@ of plain mmdet checkpoints into a wrapper."""
 from .adapters import DETRFamilyAdapter, DetectorAdapter, TwoStageAdapter, build_adapter
 from .frame_memory import FrameMemory
 from .frame_objects import FrameObjects, NeighbourFrame
+from .roi_sampler import GatherRoIExtractor
 
 __all__ = ['DETRFamilyAdapter', 'DetectorAdapter', 'FrameMemory', 'FrameObjects',
-           'NeighbourFrame', 'TwoStageAdapter', 'build_adapter']
+           'GatherRoIExtractor', 'NeighbourFrame', 'TwoStageAdapter', 'build_adapter']

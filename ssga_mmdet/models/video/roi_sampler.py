@@ -11,11 +11,19 @@ output bin reads whole C-vectors, contiguous in memory, and the per-RoI work is 
 vectorised index computations instead of a loop of kernel calls over the levels. The weights and indices follow mmcv's kernel exactly (sample
 positions, the -0.5 offset of ``aligned``, the clamping at the borders and zero beyond one pixel
 outside the map) and the levels follow mmdet's ``map_roi_levels``.
+
+Training reads the gradient of that gather, a scatter-add of the bins' gradients into the
+pixels; torch's own backward of ``embedding_bag`` (and mmcv's RoIAlign backward) is slower on
+the CPU than the forward by an order of magnitude, so ``weighted_gather`` computes it as one
+sparse (pixels x bins) matrix product. ``GatherRoIExtractor`` puts all of it behind mmdet's
+``SingleRoIExtractor`` interface, for training a two-stage base detector on the CPU.
 """
 from typing import Optional, Sequence, Tuple
 
 import torch
 import torch.nn.functional as F
+from mmdet.models.roi_heads.roi_extractors import SingleRoIExtractor
+from mmdet.registry import MODELS
 from torch import Tensor, nn
 
 
@@ -77,7 +85,7 @@ class GatherRoIAlign(nn.Module):
     @staticmethod
     def unsupported(extractor: nn.Module) -> Optional[str]:
         """Why ``extractor`` cannot be computed here, or None."""
-        if type(extractor).__name__ != 'SingleRoIExtractor':
+        if not isinstance(extractor, SingleRoIExtractor):
             return f'{type(extractor).__name__} is not a SingleRoIExtractor'
         if getattr(extractor, 'roi_scale_factor', None) is not None:
             return 'roi_scale_factor is not supported'
@@ -125,9 +133,7 @@ class GatherRoIAlign(nn.Module):
         first = level[:, 3].long() + rois[:, 0].long() * wh.prod(1)
         idx, weights = self.bilinear_bags(rois, level[:, :1].to(rois.dtype),
                                           level[:, 1:3].to(rois.dtype), first)
-        table = pixel_table(feats)
-        out = F.embedding_bag(idx, table, per_sample_weights=weights.to(table.dtype),
-                              mode='sum')
+        out = weighted_gather(pixel_table(feats), idx, weights)
         return out.view(len(rois), sh, sw, c).permute(0, 3, 1, 2)
 
     def bilinear_bags(self, rois: Tensor, scale: Tensor, wh: Tensor,
@@ -181,3 +187,59 @@ def _axis_samples(start: Tensor, bin_size: Tensor, bins: int, counts: Tensor, r:
     idx = torch.stack([low, low + before_last], -1).long()
     wts = torch.stack([inside - frac, frac], -1)
     return idx, wts
+
+
+def weighted_gather(table: Tensor, idx: Tensor, weights: Tensor) -> Tensor:
+    """(R, C): row r is sum_k weights[r, k] * table[idx[r, k]], for a (T, C) table and (R, K)
+    indices and weights; differentiable in ``table`` (not in the indices or weights, which
+    come from the boxes, as mmcv's RoIAlign gives no box gradient)."""
+    weights = weights.detach().to(table.dtype)
+    if not (table.requires_grad and torch.is_grad_enabled()):
+        return F.embedding_bag(idx, table, per_sample_weights=weights, mode='sum')
+    return _WeightedGather.apply(table, idx, weights)
+
+
+class _WeightedGather(torch.autograd.Function):
+    """``weighted_gather`` with its table gradient as one CSR (T x R) matrix product: the
+    transposed gather, its non-zero weights sorted by table row."""
+
+    @staticmethod
+    def forward(ctx, table: Tensor, idx: Tensor, weights: Tensor) -> Tensor:
+        ctx.save_for_backward(idx, weights)
+        ctx.rows = table.shape[0]
+        return F.embedding_bag(idx, table, per_sample_weights=weights, mode='sum')
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):
+        idx, weights = ctx.saved_tensors
+        bags, k = idx.shape
+        flat_idx, flat_w = idx.flatten(), weights.flatten()
+        keep = flat_w != 0  # the padded slots and the samples outside the map
+        flat_idx, flat_w = flat_idx[keep], flat_w[keep]
+        bag = torch.arange(bags, device=idx.device).repeat_interleave(k)[keep]
+        flat_idx, order = torch.sort(flat_idx)
+        crow = flat_idx.new_zeros(ctx.rows + 1)
+        crow[1:] = torch.bincount(flat_idx, minlength=ctx.rows).cumsum(0)
+        transposed = torch.sparse_csr_tensor(crow, bag[order], flat_w[order],
+                                             size=(ctx.rows, bags), check_invariants=False)
+        return transposed @ grad.contiguous(), None, None
+
+
+@MODELS.register_module()
+class GatherRoIExtractor(SingleRoIExtractor):
+    """mmdet's ``SingleRoIExtractor`` (same config, no parameters: checkpoints are the same)
+    with its mmcv ``RoIAlign`` layers computed by ``GatherRoIAlign``: the same features and
+    feature gradients, several times faster forward and backward on the CPU, where a
+    two-stage detector's training otherwise spends about half its time in mmcv's kernel.
+    Its ``roi_layer`` must be what ``GatherRoIAlign`` supports (avg pooling, one setting for
+    all levels); ``roi_scale_factor`` is not supported."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.gather = GatherRoIAlign(self)
+
+    def forward(self, feats: Tuple[Tensor], rois: Tensor,
+                roi_scale_factor: Optional[float] = None) -> Tensor:
+        if roi_scale_factor is not None:
+            raise ValueError('GatherRoIExtractor does not support roi_scale_factor')
+        return self.gather(feats[:self.num_inputs], rois)
