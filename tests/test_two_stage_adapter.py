@@ -207,7 +207,8 @@ def test_unmatched_objects_can_read_the_embedding_of_their_own_box():
         neighbour, _ = adapter.frame_objects(nb_feats, [frame_sample(0)])
         own = head.remember(feats, frame, adapter)
         kept = head.remember(nb_feats, neighbour, adapter)
-        local = head.matched_embeds(frame.boxes_xyxy, kept, head.unmatched_embeds(frame, own))
+        local = head.matched_embeds(frame.boxes_xyxy, kept, head.unmatched_embeds(
+            frame.boxes_xyxy, own, frame.embeds))
         best_iou = bbox_overlaps(frame.boxes_xyxy[0], neighbour.boxes_xyxy[0]).max(1)[0]
         unmatched = best_iou < 0.6
         assert unmatched.any() and not unmatched.all()
@@ -222,9 +223,31 @@ def test_unmatched_objects_can_read_the_embedding_of_their_own_box():
         frame.boxes_xyxy, kept, frame.embeds)[~unmatched])
 
 
+def test_memory_keeps_the_best_scoring_objects_with_their_box_embeddings():
+    """memory_objects=K: remember keeps a frame's K best-scoring boxes B_0 and exactly the
+    embeddings the whole frame's would give them; stages match against those only."""
+    full = build('faster_rcnn', num_stages=1, **NEIGHBOUR_EMBEDS)
+    model = build('faster_rcnn', num_stages=1, memory_objects=5, **NEIGHBOUR_EMBEDS)
+    adapter = model.adapter
+    with torch.no_grad():
+        feats = adapter.extract_feat(torch.randn(1, 3, H, W))
+        frame, _ = adapter.frame_objects(feats, [frame_sample(0)])
+        assert frame.boxes.shape[1] > 5
+        kept = model.ssga_head.remember(feats, frame, adapter)
+        every = full.ssga_head.remember(feats, frame, full.adapter)
+    best = frame.scores[0].argsort(descending=True)[:5]
+    assert kept.boxes_xyxy.shape == (1, 5, 4) and kept.embeds.shape == (1, 5, adapter.embed_dims)
+    assert torch.equal(kept.boxes_xyxy[0], frame.boxes_xyxy[0, best])
+    torch.testing.assert_close(kept.embeds[0], every.embeds[0, best], atol=1e-5, rtol=1e-5)
+    with pytest.raises(ValueError, match='memory_objects'):
+        build('faster_rcnn', memory_objects=0, **NEIGHBOUR_EMBEDS)
+
+
+@pytest.mark.parametrize('memory_objects', [None, 5])
 @pytest.mark.parametrize('unmatched_local', ['own_proposal', 'own_box'])
-def test_neighbour_embeds_train_and_predict_online(unmatched_local):
-    model = build('faster_rcnn', unmatched_local=unmatched_local, **NEIGHBOUR_EMBEDS)
+def test_neighbour_embeds_train_and_predict_online(unmatched_local, memory_objects):
+    model = build('faster_rcnn', unmatched_local=unmatched_local, memory_objects=memory_objects,
+                  **NEIGHBOUR_EMBEDS)
     model.train()
     tracks = [train_sample(5, [3, 4]), train_sample(7, [7, 6])]
     losses = model.loss(torch.randn(2, 3, 3, H, W), tracks)

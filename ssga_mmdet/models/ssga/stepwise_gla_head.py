@@ -23,7 +23,7 @@ from mmengine.model import BaseModule
 from torch import Tensor, nn
 from torch.profiler import record_function
 
-from ..video.frame_objects import FrameObjects, NeighbourFrame
+from ..video.frame_objects import FrameObjects, NeighbourFrame, take_rows
 from .global_local_stage import NEIGHBOUR_EMBEDS, GlobalLocalStage
 from ..video.roi_sampler import GatherRoIAlign, one_pixel_table
 
@@ -88,7 +88,14 @@ class StepwiseGLAHead(BaseModule):
             neighbour matches: 'own_proposal', its dE_0 (the base's embedding of the proposal
             it was regressed from), or 'own_box', the base's embedding of its own box B_0,
             which ``remember`` computed for this frame anyway (the embedding a matched object
-            gets: of a regressed box, not of a proposal).
+            gets: of a regressed box, not of a proposal), as the frame is its own neighbour:
+            the embedding of its kept box overlapping the object best (its own box when kept),
+            dE_0 where none reaches ``match_iou_thr``.
+        memory_objects (int, optional): how many of a frame's objects ``remember`` keeps for
+            the later frames' matching (boxes, and with 'neighbour_embeds' their embeddings):
+            its best-scoring ones. A later object matches a neighbour's object only at IoU
+            ``match_iou_thr``, so the rest (background proposals) are seldom read; keeping
+            fewer embeds fewer boxes per frame. None: all of them.
         roi_align (str): how the RoI features are computed, same numbers either way:
             'gather' (``GatherRoIAlign``: one weighted gather over the channel-last pixels
             of all levels, which ``remember`` stores once per frame) or 'mmcv' (the
@@ -114,6 +121,7 @@ class StepwiseGLAHead(BaseModule):
                  roi_source: str = 'glimpse',
                  match_iou_thr: float = 0.5,
                  unmatched_local: str = 'own_proposal',
+                 memory_objects: Optional[int] = None,
                  ffn_ratio: int = 4,
                  dropout: float = 0.0,
                  sigma_in_hidden: bool = False,
@@ -174,6 +182,9 @@ class StepwiseGLAHead(BaseModule):
         self.roi_source = roi_source
         self.match_iou_thr = match_iou_thr
         self.unmatched_local = unmatched_local
+        if memory_objects is not None and memory_objects < 1:
+            raise ValueError(f'memory_objects must be >= 1 or None, got {memory_objects}')
+        self.memory_objects = memory_objects
         self.delta = test_cfg.get('delta', 0.9)
         self.stop_on = test_cfg.get('stop_on', 'scores')
         if self.stop_on not in STOP_ON:
@@ -219,10 +230,15 @@ class StepwiseGLAHead(BaseModule):
             if frame is None:
                 raise ValueError(f'roi_source=\'matched\' reads the neighbour\'s base '
                                  f'objects: remember() needs the frame\'s FrameObjects')
+            keep = None  # (B, K) the best-scoring objects, or all of them
+            if self.memory_objects is not None and self.memory_objects < frame.scores.shape[1]:
+                keep = frame.scores.detach().topk(self.memory_objects, dim=1).indices
+            boxes = frame.boxes_xyxy.detach()
+            boxes = boxes if keep is None else take_rows(boxes, keep)
             if self.local_features != NEIGHBOUR_EMBEDS:
-                return NeighbourFrame(feats, frame.boxes_xyxy.detach(), frame_id=frame_id)
-            return NeighbourFrame(feats, frame.boxes_xyxy.detach(),
-                                  adapter.box_embeds(frame).detach(), frame_id)
+                return NeighbourFrame(feats, boxes, frame_id=frame_id)
+            return NeighbourFrame(feats, boxes, adapter.box_embeds(frame, keep).detach(),
+                                  frame_id)
 
     def extract_rois(self, feats: Sequence[Tensor], rois: Tensor) -> Tensor:
         """R: (B*N, C, S, S) RoI features of the (B*N, 5) rois on a neighbour's levels."""
@@ -258,7 +274,7 @@ class StepwiseGLAHead(BaseModule):
         with record_function(HEAD):
             img_wh = image_wh(frame)
             embeds, boxes, logits = frame.embeds, frame.boxes, frame.logits
-            unmatched = self.unmatched_embeds(frame, own)  # an unmatched object's own reference
+            base_embeds = embeds.detach()  # dE_0
             boxes_xyxy = frame.boxes_xyxy  # B_0 in pixels, as the adapter gives it
             prev_probs = prev_scores = None  # of stage i - 1, kept for the stop criterion
             weighted = self.stop_on != 'scores'  # the stop weighs objects by their scores
@@ -270,6 +286,7 @@ class StepwiseGLAHead(BaseModule):
                 with record_function(f'{STAGE}{i + 1}'):
                     if self.local_features == NEIGHBOUR_EMBEDS:
                         with record_function(NEIGHBOUR_MATCH):
+                            unmatched = self.unmatched_embeds(boxes_xyxy, own, base_embeds)
                             local = self.matched_embeds(boxes_xyxy, neighbour, unmatched)
                     else:
                         with record_function(ROI_EXTRACTION):
@@ -323,14 +340,17 @@ class StepwiseGLAHead(BaseModule):
         picked = torch.gather(values, 1, best[..., None].expand(-1, -1, values.shape[-1]))
         return torch.where((best_iou >= self.match_iou_thr)[..., None], picked, fallback)
 
-    def unmatched_embeds(self, frame: FrameObjects, own: Optional[NeighbourFrame]) -> Tensor:
-        """(B, N, D): L_i of the objects no neighbour box matches (``unmatched_local``)."""
-        if self.local_features != NEIGHBOUR_EMBEDS or self.unmatched_local == 'own_proposal':
-            return frame.embeds.detach()
+    def unmatched_embeds(self, boxes_xyxy: Tensor, own: Optional[NeighbourFrame],
+                         base_embeds: Tensor) -> Tensor:
+        """(B, N, D): L_i of the current boxes (B, N, 4) that no neighbour box matches
+        (``unmatched_local``): dE_0 ``base_embeds``, or the frame's own kept embedding of
+        its box overlapping each best (dE_0 where none reaches ``match_iou_thr``)."""
+        if self.unmatched_local == 'own_proposal':
+            return base_embeds
         if own is None or own.embeds is None:
             raise ValueError('unmatched_local=\'own_box\' reads the frame\'s own box '
                              'embeddings: forward() needs own=remember(...) of that frame')
-        return own.embeds
+        return self.matched(boxes_xyxy, own, own.embeds, base_embeds)
 
     def matched_embeds(self, boxes_xyxy: Tensor, neighbour: NeighbourFrame,
                        own_embeds: Tensor) -> Tensor:

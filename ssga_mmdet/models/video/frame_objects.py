@@ -2,6 +2,7 @@
 from dataclasses import dataclass, field
 from typing import Optional, Tuple
 
+import torch
 from torch import Tensor
 
 
@@ -41,3 +42,8 @@ class NeighbourFrame:
     boxes_xyxy: Tensor
     embeds: Optional[Tensor] = None
     frame_id: int = -1
+
+
+def take_rows(values: Tensor, index: Tensor) -> Tensor:
+    """(B, K, F): the rows ``index`` (B, K) of each image's (B, N, F) ``values``."""
+    return torch.gather(values, 1, index[..., None].expand(-1, -1, values.shape[-1]))

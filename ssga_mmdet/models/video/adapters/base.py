@@ -11,7 +11,7 @@ from mmdet.structures import DetDataSample
 from mmengine.structures import InstanceData
 from torch import Tensor, nn
 
-from ..frame_objects import FrameObjects
+from ..frame_objects import FrameObjects, take_rows
 
 
 class DetectorAdapter(metaclass=ABCMeta):
@@ -53,11 +53,12 @@ class DetectorAdapter(metaclass=ABCMeta):
         box head, for families that have one (``StepwiseGLAHead(local_features='base_head')``)."""
         raise NotImplementedError(f'{type(self).__name__} has no box head that embeds RoIs')
 
-    def box_embeds(self, frame: FrameObjects) -> Tensor:
+    def box_embeds(self, frame: FrameObjects, keep: Optional[Tensor] = None) -> Tensor:
         """(B, N, D): the base's embedding of each of the frame's boxes B_0, what
-        ``local_features='neighbour_embeds'`` keeps of a frame. dE_0 itself where the
-        embedding is what predicted B_0 (a DETR query's decoder state)."""
-        return frame.embeds
+        ``local_features='neighbour_embeds'`` keeps of a frame; with ``keep`` (B, K) object
+        indices, of those objects only (B, K, D). dE_0 itself where the embedding is what
+        predicted B_0 (a DETR query's decoder state)."""
+        return frame.embeds if keep is None else take_rows(frame.embeds, keep)
 
     @abstractmethod
     def to_xyxy(self, boxes: Tensor, frame: FrameObjects) -> Tensor:

@@ -37,7 +37,7 @@ from mmdet.structures.bbox import bbox2roi, get_box_tensor
 from mmengine.structures import InstanceData
 from torch import Tensor, nn
 
-from ..frame_objects import FrameObjects
+from ..frame_objects import FrameObjects, take_rows
 from ..roi_sampler import GatherRoIAlign
 from .base import DetectorAdapter
 
@@ -226,12 +226,16 @@ class TwoStageAdapter(DetectorAdapter):
             roi_feats = roi_head.shared_head(roi_feats)
         return shared_fc_features(self.head, roi_feats)
 
-    def box_embeds(self, frame: FrameObjects) -> Tensor:
+    def box_embeds(self, frame: FrameObjects, keep: Optional[Tensor] = None) -> Tensor:
         """dE_0 describes the head's input RoI (the proposal), not the B_0 regressed from it:
-        B_0 embedded by the same box head (``embed_rois``), one RoI pass per frame."""
-        b, n, _ = frame.boxes_xyxy.shape
+        B_0 embedded by the same box head (``embed_rois``), one RoI pass per frame, of the
+        ``keep`` (B, K) objects only when given."""
+        boxes = frame.boxes_xyxy.detach()
+        if keep is not None:
+            boxes = take_rows(boxes, keep)
+        b, n, _ = boxes.shape
         with torch.no_grad():
-            rois = bbox2roi(list(frame.boxes_xyxy.detach()))
+            rois = bbox2roi(list(boxes))
             if self._box_roi_align is None:
                 roi_feats = self.roi_features(frame.feats, rois)
             else:
