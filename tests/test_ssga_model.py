@@ -235,6 +235,29 @@ def test_neighbour_embeds_on_a_detr_read_the_matched_query_and_keep_no_feature_m
     assert kept.boxes_xyxy.shape == (1, queries, 4)
 
 
+def test_detr_memory_keeps_its_best_scoring_queries():
+    """memory_objects=K on a DETR: the memory keeps the K best-scoring queries' boxes and
+    decoder embeddings of each frame, and training and online prediction run on them."""
+    model = build(num_stages=2, local_features='neighbour_embeds', roi_source='matched',
+                  roi_extractor=None, memory_objects=3, unmatched_local='own_box')
+    model.train()
+    losses = model(torch.randn(1, 3, 3, H, W), [train_sample(5, [3, 4])], mode='loss')
+    assert torch.isfinite(sum(v for k, v in losses.items() if 'loss' in k))
+    perturb_stages(model)
+    model.ssga_head.delta = 1.0
+    frames = torch.randn(3, 3, H, W)
+    assert predict_clip(model, frames, clip(3)).stages == [2, 2, 2]
+    (frame_id, kept), = list(model.memory.frames)[-1:]
+    with torch.no_grad():
+        image = frames[frame_id:frame_id + 1]
+        frame, _ = model.adapter.frame_objects(model.adapter.extract_feat(image),
+                                               [clip(3)[frame_id]])
+    best = frame.scores[0].topk(3).indices
+    assert kept.embeds.shape == (1, 3, model.adapter.embed_dims)
+    torch.testing.assert_close(kept.boxes_xyxy[0], frame.boxes_xyxy[0, best])
+    torch.testing.assert_close(kept.embeds[0], frame.embeds[0, best])
+
+
 def test_matched_roi_source_trains_and_predicts():
     model = build(num_stages=2, roi_source='matched', match_iou_thr=0.3)
     model.train()
