@@ -142,9 +142,13 @@ def evaluations(parts=PARTS) -> list:
 class Study:
     """One dataset's runs: ToyVID of ``data_seed`` in ``data``, outputs in ``out``."""
 
-    def __init__(self, out: str, data: str, data_seed: int, parts=PARTS, base_threads=1):
+    def __init__(self, out: str, data: str, data_seed: int, parts=PARTS, base_threads=1,
+                 variant_threads=1):
         self.out = osp.abspath(out)
         self.base_threads = base_threads  # a base alone in the pool may use every worker's core
+        # so may the finetune of a study that trains one model only (the headline on one
+        # dataset), and its scorings then run side by side
+        self.variant_threads = variant_threads
         self.data = osp.abspath(data)
         self.data_seed = data_seed
         self.parts = tuple(parts)
@@ -193,7 +197,8 @@ class Study:
         if variant != 'base':
             self.train('base')
         with self.base_lock if variant == 'base' else contextlib.nullcontext():
-            self._train(variant, self.base_threads if variant == 'base' else threads)
+            self._train(variant, self.base_threads if variant == 'base' else
+                        max(threads, self.variant_threads))
 
     def _train(self, variant: str, threads: int) -> None:
         if variant == 'base':
@@ -251,8 +256,10 @@ class Study:
 
         def variant_job(variant):
             self.train(variant)
-            for run in by_variant[variant]:
-                self.test(*run, threads=1)
+            with ThreadPoolExecutor(self.variant_threads) as scorings:
+                for future in [scorings.submit(self.test, *run, threads=1)
+                               for run in by_variant[variant]]:
+                    future.result()
 
         longest = ['ssga8', 'ssga4', 'wide_stage', 'roi_conv', 'glimpse']  # then the rest
         order = longest + [v for v in by_variant if v not in longest and v != 'base'] + ['base']
@@ -285,9 +292,13 @@ def main(args) -> None:
     # every variant waits for its dataset's base: with fewer datasets than workers the
     # bases would train one thread each beside idle cores
     base_threads = max(1, args.jobs // len(args.data_seeds))
-    studies = [Study(args.work_dir, args.data, first, args.parts, base_threads)] + [
+    trainings = (len({run[1] for run in evaluations(args.parts)} - {'base'})
+                 * len(args.data_seeds) + ('peers' in args.parts) + ('detr' in args.parts))
+    variant_threads = max(1, args.jobs // trainings)
+    studies = [Study(args.work_dir, args.data, first, args.parts, base_threads,
+                     variant_threads)] + [
         Study(osp.join(args.work_dir, f'data_seed{seed}'), f'{args.data}_seed{seed}', seed,
-              ['headline'], base_threads) for seed in others]
+              ['headline'], base_threads, variant_threads) for seed in others]
     for study in studies:
         study.prepare_data()
     with ThreadPoolExecutor(args.jobs) as pool:
