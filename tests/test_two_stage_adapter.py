@@ -165,6 +165,17 @@ def test_base_head_local_features_are_the_base_embedding_of_the_neighbour_rois(n
     assert model.ssga_head.stages[0].local_proj[0].in_features == adapter.embed_dims
 
 
+def two_frames(adapter):
+    """Features and base objects of a current frame and of its neighbour (random images)."""
+    gen = torch.Generator().manual_seed(3)
+    with torch.no_grad():
+        feats = adapter.extract_feat(torch.randn(1, 3, H, W, generator=gen))
+        nb_feats = adapter.extract_feat(torch.randn(1, 3, H, W, generator=gen))
+        frame, _ = adapter.frame_objects(feats, [frame_sample(1)])
+        neighbour, _ = adapter.frame_objects(nb_feats, [frame_sample(0)])
+    return feats, nb_feats, frame, neighbour
+
+
 @pytest.mark.parametrize('name', FAMILY)
 def test_neighbour_embeds_are_the_base_embeddings_of_the_matched_neighbour_boxes(name):
     """local_features='neighbour_embeds': each current box reads the base head's embedding
@@ -173,12 +184,8 @@ def test_neighbour_embeds_are_the_base_embeddings_of_the_matched_neighbour_boxes
     where no neighbour box reaches the IoU threshold."""
     model = build(name, num_stages=1, match_iou_thr=0.6, **NEIGHBOUR_EMBEDS)
     adapter, head = model.adapter, model.ssga_head
-    gen = torch.Generator().manual_seed(3)
+    feats, nb_feats, frame, neighbour = two_frames(adapter)
     with torch.no_grad():
-        feats = adapter.extract_feat(torch.randn(1, 3, H, W, generator=gen))
-        nb_feats = adapter.extract_feat(torch.randn(1, 3, H, W, generator=gen))
-        frame, _ = adapter.frame_objects(feats, [frame_sample(1)])
-        neighbour, _ = adapter.frame_objects(nb_feats, [frame_sample(0)])
         kept = head.remember(nb_feats, neighbour, adapter)
         local = head.matched_embeds(frame.boxes_xyxy, kept, frame.embeds)
         nb_boxes = neighbour.boxes_xyxy[0]
@@ -199,12 +206,8 @@ def test_unmatched_objects_can_read_the_embedding_of_their_own_box():
     model = build('faster_rcnn', num_stages=1, match_iou_thr=0.6, unmatched_local='own_box',
                   **NEIGHBOUR_EMBEDS)
     adapter, head = model.adapter, model.ssga_head
-    gen = torch.Generator().manual_seed(3)
+    feats, nb_feats, frame, neighbour = two_frames(adapter)
     with torch.no_grad():
-        feats = adapter.extract_feat(torch.randn(1, 3, H, W, generator=gen))
-        nb_feats = adapter.extract_feat(torch.randn(1, 3, H, W, generator=gen))
-        frame, _ = adapter.frame_objects(feats, [frame_sample(1)])
-        neighbour, _ = adapter.frame_objects(nb_feats, [frame_sample(0)])
         own = head.remember(feats, frame, adapter)
         kept = head.remember(nb_feats, neighbour, adapter)
         local = head.matched_embeds(frame.boxes_xyxy, kept, head.unmatched_embeds(
