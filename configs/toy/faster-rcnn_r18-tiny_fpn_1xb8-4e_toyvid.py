@@ -1,6 +1,10 @@
 # The single-frame base detector of the ToyVID demo: mmdet's Faster R-CNN, shrunk to train
 # from scratch on 2 CPU cores in minutes (ResNet-18 at half width, 64-channel FPN, 256-d box
 # head, anchors and proposal counts sized for 128 px frames). A plain mmdet config: no SSGA.
+# tools/run_toy_demo.sh and the study train it with
+# --cfg-options model.roi_head.bbox_roi_extractor.type=GatherRoIExtractor (the plugin's
+# computation of this extractor: same features and gradients, training about 1.6x faster on
+# the CPU); scored and timed as written here.
 _base_ = [
     'mmdet::_base_/models/faster-rcnn_r50_fpn.py', 'mmdet::_base_/default_runtime.py',
     '../_base_/datasets/toy_vid_frames.py'
