@@ -239,7 +239,7 @@ def test_detr_memory_keeps_its_best_scoring_queries():
     """memory_objects=K on a DETR: the memory keeps the K best-scoring queries' boxes and
     decoder embeddings of each frame, and training and online prediction run on them."""
     model = build(num_stages=2, local_features='neighbour_embeds', roi_source='matched',
-                  roi_extractor=None, memory_objects=3, unmatched_local='own_box')
+                  roi_extractor=None, memory_objects=3)
     model.train()
     losses = model(torch.randn(1, 3, 3, H, W), [train_sample(5, [3, 4])], mode='loss')
     assert torch.isfinite(sum(v for k, v in losses.items() if 'loss' in k))

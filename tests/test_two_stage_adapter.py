@@ -199,33 +199,6 @@ def test_neighbour_embeds_are_the_base_embeddings_of_the_matched_neighbour_boxes
     assert torch.equal(local[~matched], frame.embeds[0][~matched])
 
 
-def test_unmatched_objects_can_read_the_embedding_of_their_own_box():
-    """unmatched_local='own_box': an object no neighbour box matches reads the base head's
-    embedding of its own B_0 (what remember kept of the current frame), not of its proposal;
-    matched objects read the neighbour's, as before."""
-    model = build('faster_rcnn', num_stages=1, match_iou_thr=0.6, unmatched_local='own_box',
-                  **NEIGHBOUR_EMBEDS)
-    adapter, head = model.adapter, model.ssga_head
-    feats, nb_feats, frame, neighbour = two_frames(adapter)
-    with torch.no_grad():
-        own = head.remember(feats, frame, adapter)
-        kept = head.remember(nb_feats, neighbour, adapter)
-        local = head.matched_embeds(frame.boxes_xyxy, kept, head.unmatched_embeds(
-            frame.boxes_xyxy, own, frame.embeds))
-        best_iou = bbox_overlaps(frame.boxes_xyxy[0], neighbour.boxes_xyxy[0]).max(1)[0]
-        unmatched = best_iou < 0.6
-        assert unmatched.any() and not unmatched.all()
-        boxes = frame.boxes_xyxy[0]
-        rois = torch.cat([boxes.new_zeros(len(boxes), 1), boxes], 1)
-        own_box = adapter.embed_rois(adapter.roi_features(feats, rois))
-        assert not torch.allclose(own_box, frame.embeds[0])  # a box is not its proposal
-        with pytest.raises(ValueError, match='own=remember'):
-            head(frame, [kept], adapter)
-    torch.testing.assert_close(local[unmatched], own_box[unmatched])
-    assert torch.equal(local[~unmatched], head.matched_embeds(
-        frame.boxes_xyxy, kept, frame.embeds)[~unmatched])
-
-
 def test_memory_keeps_the_best_scoring_objects_with_their_box_embeddings():
     """memory_objects=K: remember keeps a frame's K best-scoring boxes B_0 and exactly the
     embeddings the whole frame's would give them; stages match against those only."""
@@ -247,10 +220,8 @@ def test_memory_keeps_the_best_scoring_objects_with_their_box_embeddings():
 
 
 @pytest.mark.parametrize('memory_objects', [None, 5])
-@pytest.mark.parametrize('unmatched_local', ['own_proposal', 'own_box'])
-def test_neighbour_embeds_train_and_predict_online(unmatched_local, memory_objects):
-    model = build('faster_rcnn', unmatched_local=unmatched_local, memory_objects=memory_objects,
-                  **NEIGHBOUR_EMBEDS)
+def test_neighbour_embeds_train_and_predict_online(memory_objects):
+    model = build('faster_rcnn', memory_objects=memory_objects, **NEIGHBOUR_EMBEDS)
     model.train()
     tracks = [train_sample(5, [3, 4]), train_sample(7, [7, 6])]
     losses = model.loss(torch.randn(2, 3, 3, H, W), tracks)

@@ -53,8 +53,8 @@ class SSGAVideoDetector(BaseVideoDetector):
         clip = self.split_clip(inputs, data_samples)
         frame, base_losses = self._key_frame(clip, with_loss=self.trains_detector)
         losses = {f'base.{k}': v for k, v in (base_losses or {}).items()}
-        own, neighbours = self._reference_neighbours(clip, frame)
-        for i, out in enumerate(self.ssga_head(frame, neighbours, self.adapter, own=own)):
+        neighbours = self._reference_neighbours(clip, frame)
+        for i, out in enumerate(self.ssga_head(frame, neighbours, self.adapter)):
             stage_losses = self.adapter.stage_loss(out, frame, clip.key_samples)
             losses.update({f's{i + 1}.{k}': v for k, v in stage_losses.items()})
         return losses
@@ -63,8 +63,8 @@ class SSGAVideoDetector(BaseVideoDetector):
         """Every stage's raw outputs for the key frames (no post-processing, no memory)."""
         clip = self.split_clip(inputs, data_samples)
         frame, _ = self._key_frame(clip)
-        own, neighbours = self._reference_neighbours(clip, frame)
-        return tuple(self.ssga_head(frame, neighbours, self.adapter, own=own))
+        return tuple(self.ssga_head(frame, self._reference_neighbours(clip, frame),
+                                    self.adapter))
 
     def _key_frame(self, clip: TrainingClip, with_loss: bool = False):
         """The base detector on the key frames: their ``FrameObjects`` (batch N) and, with
@@ -73,12 +73,11 @@ class SSGAVideoDetector(BaseVideoDetector):
             return self.adapter.frame_objects(self.adapter.extract_feat(clip.key_inputs),
                                               clip.key_samples, with_loss=with_loss)
 
-    def _reference_neighbours(self, clip: TrainingClip, frame: FrameObjects
-                              ) -> Tuple[NeighbourFrame, List[NeighbourFrame]]:
-        """What the key frames leave (``remember``) and one ``NeighbourFrame`` (batch N) per
-        stage: each reference image's backbone runs once, without gradient (the stages read
-        it as the test memory would); a reference that is its key frame's copy reads the key
-        frame itself."""
+    def _reference_neighbours(self, clip: TrainingClip,
+                              frame: FrameObjects) -> List[NeighbourFrame]:
+        """One ``NeighbourFrame`` (batch N) per stage: each reference image's backbone runs
+        once, without gradient (the stages read it as the test memory would); a reference
+        that is its key frame's copy reads the key frame itself."""
         head = self.ssga_head
         key = head.remember(frame.feats, frame, self.adapter)
         refs = None
@@ -97,7 +96,7 @@ class SSGAVideoDetector(BaseVideoDetector):
             embeds = (None if key.embeds is None else
                       _stack_padded([src.embeds[i] for src, i in picks]))
             neighbours.append(NeighbourFrame(feats, _stack_padded(boxes), embeds))
-        return key, neighbours
+        return neighbours
 
     # ---------------------------------------------------------------- inference
     def detect_frame(self, image: Tensor, data_sample: DetDataSample, frame_id: int,
@@ -122,7 +121,7 @@ class SSGAVideoDetector(BaseVideoDetector):
                if self.stage_order == 'random' else None)
         neighbours = self.memory.neighbours(current, frame_id, head.test_stages,
                                             self.stage_order, rng)
-        return frame, current, head(frame, neighbours, self.adapter, delta=delta, own=current)
+        return frame, current, head(frame, neighbours, self.adapter, delta=delta)
 
 
 def _stack_padded(rows: List[Tensor]) -> Tensor:

@@ -28,7 +28,6 @@ from .global_local_stage import NEIGHBOUR_EMBEDS, GlobalLocalStage
 from ..video.roi_sampler import GatherRoIAlign, one_pixel_table
 
 ROI_SOURCES = ('glimpse', 'matched')
-UNMATCHED_LOCALS = ('own_proposal', 'own_box')
 ROI_ALIGNS = ('gather', 'mmcv')
 # Labels of the head's parts in torch.profiler traces (tools/analysis_tools/benchmark.py
 # --breakdown); the stage's own parts are labelled in global_local_stage.py.
@@ -79,23 +78,18 @@ class StepwiseGLAHead(BaseModule):
             the base's embedding of the neighbour's own box B_0 that overlaps the current
             box best (``adapter.box_embeds``: a DETR query's decoder state, R-CNN's box head
             on that box), computed once, when the neighbour was the current frame; where no
-            box reaches ``match_iou_thr``, the current object's own (``unmatched_local``), as
-            a frame with no past is its own reference. The matched RoIs of 'base_head', embedded once per
+            box reaches ``match_iou_thr``, the current object's own dE_0 (as a frame with no
+            past is its own reference). The matched RoIs of 'base_head', embedded once per
             frame instead of once per stage; the memory keeps a frame's N boxes and
             embeddings instead of its feature maps. It needs ``roi_source='matched'`` (and
             ignores ``glimpse_scales``).
-        unmatched_local (str): with 'neighbour_embeds', L_i of an object no box of the
-            neighbour matches: 'own_proposal', its dE_0 (the base's embedding of the proposal
-            it was regressed from), or 'own_box', the base's embedding of its own box B_0,
-            which ``remember`` computed for this frame anyway (the embedding a matched object
-            gets: of a regressed box, not of a proposal), as the frame is its own neighbour:
-            the embedding of its kept box overlapping the object best (its own box when kept),
-            dE_0 where none reaches ``match_iou_thr``.
         memory_objects (int, optional): how many of a frame's objects ``remember`` keeps for
             the later frames' matching (boxes, and with 'neighbour_embeds' their embeddings):
-            its best-scoring ones. A later object matches a neighbour's object only at IoU
-            ``match_iou_thr``, so the rest (background proposals) are seldom read; keeping
-            fewer embeds fewer boxes per frame. None: all of them.
+            its best-scoring ones, so that a frame embeds K boxes instead of N. A cost knob,
+            not a free one: the current objects whose best match was among the dropped
+            (background proposals matching background) then read their own dE_0, and the
+            stages lean on those matches to keep background scores down (the study note
+            measures K = 30 of 100). None: all of them (the configs).
         roi_align (str): how the RoI features are computed, same numbers either way:
             'gather' (``GatherRoIAlign``: one weighted gather over the channel-last pixels
             of all levels, which ``remember`` stores once per frame) or 'mmcv' (the
@@ -120,7 +114,6 @@ class StepwiseGLAHead(BaseModule):
                  alpha: float = 1.0,
                  roi_source: str = 'glimpse',
                  match_iou_thr: float = 0.5,
-                 unmatched_local: str = 'own_proposal',
                  memory_objects: Optional[int] = None,
                  ffn_ratio: int = 4,
                  dropout: float = 0.0,
@@ -136,9 +129,6 @@ class StepwiseGLAHead(BaseModule):
                              'fills them in from the base detector)')
         if roi_align not in ROI_ALIGNS:
             raise ValueError(f'roi_align must be one of {ROI_ALIGNS}, got {roi_align!r}')
-        if unmatched_local not in UNMATCHED_LOCALS:
-            raise ValueError(f'unmatched_local must be one of {UNMATCHED_LOCALS}, '
-                             f'got {unmatched_local!r}')
         if roi_source not in ROI_SOURCES:
             raise ValueError(f'roi_source must be one of {ROI_SOURCES}, got {roi_source!r}')
         if local_features != NEIGHBOUR_EMBEDS and len(glimpse_scales) != num_stages:
@@ -181,7 +171,6 @@ class StepwiseGLAHead(BaseModule):
         self.alpha = alpha
         self.roi_source = roi_source
         self.match_iou_thr = match_iou_thr
-        self.unmatched_local = unmatched_local
         if memory_objects is not None and memory_objects < 1:
             raise ValueError(f'memory_objects must be >= 1 or None, got {memory_objects}')
         self.memory_objects = memory_objects
@@ -249,16 +238,13 @@ class StepwiseGLAHead(BaseModule):
         return self.roi_extractor(tuple(f.contiguous() for f in feats), rois)
 
     def forward(self, frame: FrameObjects, neighbours: List[NeighbourFrame], adapter,
-                delta: Optional[float] = None,
-                own: Optional[NeighbourFrame] = None) -> List[dict]:
+                delta: Optional[float] = None) -> List[dict]:
         """Refine ``frame``'s objects stage by stage, neighbour i feeding stage i + 1.
 
         ``adapter`` converts boxes (``to_xyxy``, ``refine``), scores objects and lends the
         base classifier. With
         ``delta`` None every neighbour's stage runs (training); otherwise it stops early as
-        described in the class docstring. ``own`` is what ``remember`` kept of ``frame``
-        itself: its box embeddings are the local features of unmatched objects with
-        ``unmatched_local='own_box'``. Returns one dict per stage run, with ``logits``
+        described in the class docstring. Returns one dict per stage run, with ``logits``
         (B, N, K), ``boxes`` B_i and ``prev_boxes`` B_{i-1} (B, N, 4) in the adapter's
         parametrisation, ``deltas`` (B, N, 4) and ``embeds`` (B, N, D).
 
@@ -274,7 +260,7 @@ class StepwiseGLAHead(BaseModule):
         with record_function(HEAD):
             img_wh = image_wh(frame)
             embeds, boxes, logits = frame.embeds, frame.boxes, frame.logits
-            base_embeds = embeds.detach()  # dE_0
+            base_embeds = embeds.detach()  # dE_0: an unmatched object's own reference
             boxes_xyxy = frame.boxes_xyxy  # B_0 in pixels, as the adapter gives it
             prev_probs = prev_scores = None  # of stage i - 1, kept for the stop criterion
             weighted = self.stop_on != 'scores'  # the stop weighs objects by their scores
@@ -286,8 +272,7 @@ class StepwiseGLAHead(BaseModule):
                 with record_function(f'{STAGE}{i + 1}'):
                     if self.local_features == NEIGHBOUR_EMBEDS:
                         with record_function(NEIGHBOUR_MATCH):
-                            unmatched = self.unmatched_embeds(boxes_xyxy, own, base_embeds)
-                            local = self.matched_embeds(boxes_xyxy, neighbour, unmatched)
+                            local = self.matched_embeds(boxes_xyxy, neighbour, base_embeds)
                     else:
                         with record_function(ROI_EXTRACTION):
                             rois = self.neighbour_rois(i, boxes_xyxy, neighbour, img_wh)
@@ -339,18 +324,6 @@ class StepwiseGLAHead(BaseModule):
         best_iou, best = bbox_overlaps(boxes_xyxy.detach(), neighbour.boxes_xyxy).max(-1)
         picked = torch.gather(values, 1, best[..., None].expand(-1, -1, values.shape[-1]))
         return torch.where((best_iou >= self.match_iou_thr)[..., None], picked, fallback)
-
-    def unmatched_embeds(self, boxes_xyxy: Tensor, own: Optional[NeighbourFrame],
-                         base_embeds: Tensor) -> Tensor:
-        """(B, N, D): L_i of the current boxes (B, N, 4) that no neighbour box matches
-        (``unmatched_local``): dE_0 ``base_embeds``, or the frame's own kept embedding of
-        its box overlapping each best (dE_0 where none reaches ``match_iou_thr``)."""
-        if self.unmatched_local == 'own_proposal':
-            return base_embeds
-        if own is None or own.embeds is None:
-            raise ValueError('unmatched_local=\'own_box\' reads the frame\'s own box '
-                             'embeddings: forward() needs own=remember(...) of that frame')
-        return self.matched(boxes_xyxy, own, own.embeds, base_embeds)
 
     def matched_embeds(self, boxes_xyxy: Tensor, neighbour: NeighbourFrame,
                        own_embeds: Tensor) -> Tensor:
