@@ -55,15 +55,6 @@ Models:
   Metadata:
     Training Data: ToyVID
     Iterations: 300
-  Results:
-  - Task: Video Object Detection
-    Dataset: ToyVID
-    Metrics:
-      box AP: 16.1
-      box AP@0.5: 22.4
-      box AP@0.5 (degraded frames): 12.4
-      box AP@0.5 (clean frames): 28.0
-      VID AP@0.5: 22.3
   Weights: not released
 - Name: ssga_dino-4scale_r50_8xb1-7e_imagenetvid
   In Collection: SSGA-Net
@@ -82,11 +73,11 @@ Models:
   - Task: Video Object Detection
     Dataset: ToyVID
     Metrics:
-      box AP: 24.0
-      box AP@0.5: 39.1
-      box AP@0.5 (degraded frames): 30.3
-      box AP@0.5 (clean frames): 42.9
-      VID AP@0.5: 40.0
+      box AP: 25.7
+      box AP@0.5: 44.5
+      box AP@0.5 (degraded frames): 34.0
+      box AP@0.5 (clean frames): 49.2
+      VID AP@0.5: 45.5
   Weights: not released
 - Name: ssga_faster-rcnn_r50_fpn_8xb1-7e_imagenetvid
   In Collection: SSGA-Net
