@@ -10,7 +10,7 @@ from .ssga import SSGAVideoDetector, StepwiseGLAHead
 from .video import (FrameMemory, FrameObjects, GatherRoIExtractor, NeighbourFrame,
                     build_adapter)
 
-__all__ = ['FrameMemory', 'GatherRoIExtractor', 'FrameObjects', 'NeighbourFrame', 'SMCADETR', 'SMCADETRHead',
-           'SMCATransformerDecoder', 'SMCATransformerDecoderLayer', 'SSGAVideoDetector',
-           'StepwiseGLAHead', 'build_adapter', 'OnlineBoxRescoring', 'SingleFrameVideoDetector',
-           'SELSAAggregator', 'SELSAHead', 'SELSAVideoDetector']
+__all__ = ['FrameMemory', 'FrameObjects', 'GatherRoIExtractor', 'NeighbourFrame', 'SMCADETR',
+           'SMCADETRHead', 'SMCATransformerDecoder', 'SMCATransformerDecoderLayer',
+           'SSGAVideoDetector', 'StepwiseGLAHead', 'build_adapter', 'OnlineBoxRescoring',
+           'SingleFrameVideoDetector', 'SELSAAggregator', 'SELSAHead', 'SELSAVideoDetector']

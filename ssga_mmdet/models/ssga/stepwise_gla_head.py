@@ -322,8 +322,8 @@ class StepwiseGLAHead(BaseModule):
         if neighbour.boxes_xyxy.shape[1] == 0:
             return fallback
         best_iou, best = bbox_overlaps(boxes_xyxy.detach(), neighbour.boxes_xyxy).max(-1)
-        picked = torch.gather(values, 1, best[..., None].expand(-1, -1, values.shape[-1]))
-        return torch.where((best_iou >= self.match_iou_thr)[..., None], picked, fallback)
+        return torch.where((best_iou >= self.match_iou_thr)[..., None],
+                           take_rows(values, best), fallback)
 
     def matched_embeds(self, boxes_xyxy: Tensor, neighbour: NeighbourFrame,
                        own_embeds: Tensor) -> Tensor:

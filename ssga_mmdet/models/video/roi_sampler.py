@@ -242,4 +242,4 @@ class GatherRoIExtractor(SingleRoIExtractor):
                 roi_scale_factor: Optional[float] = None) -> Tensor:
         if roi_scale_factor is not None:
             raise ValueError('GatherRoIExtractor does not support roi_scale_factor')
-        return self.gather(feats[:self.num_inputs], rois)
+        return self.gather(feats, rois)  # it reads the extractor's levels only
