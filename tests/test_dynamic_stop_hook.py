@@ -54,7 +54,7 @@ def test_hook_reports_the_stages_each_frame_used(tmp_path):
 
 
 def test_hook_refuses_settings_it_does_not_own_and_points_to_test_cfg():
-    for key in ('delta', 'max_stages', 'stop_on'):
+    for key in ('delta', 'max_stages', 'stop_on', 'scores'):
         with pytest.raises(ValueError, match=f'model.ssga_head.test_cfg.{key}'):
             DynamicStopHook(**{key: 1})
     with pytest.raises(TypeError, match='unknown argument'):

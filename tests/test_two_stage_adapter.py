@@ -309,6 +309,37 @@ def test_online_predict_over_a_clip_and_dynamic_stop(name):
         assert [s.metainfo['stages_used'] for s in out] == [1, 1, 1, 1]
 
 
+def test_mean_scores_report_the_average_of_the_base_and_stage_logits():
+    """test_cfg.scores='mean' (Cascade R-CNN's test-time average): a frame reports the last
+    stage's boxes classified by the mean of the base's and every stage's logits; 'last'
+    (the paper's) the last stage's logits; the same boxes either way."""
+    model = build('faster_rcnn', num_stages=2, test_cfg=dict(delta=1.0, scores='mean'))
+    perturb_stages(model)
+    model.eval()
+    images = torch.randn(1, 3, 3, H, W)
+    with torch.no_grad():
+        model.predict(images[:, :2], [clip(2)])  # frames 0 and 1 enter the memory
+        sample = frame_sample(2, img_id=102, with_gt=False)
+        frame, _, outputs = model.refine_frame(images[0, 2:], sample, 2, delta=1.0)
+        assert len(outputs) == 2
+        expected = {}
+        for scores, logits in (('mean', (frame.logits + outputs[0]['logits']
+                                         + outputs[1]['logits']) / 3),
+                               ('last', outputs[1]['logits'])):
+            expected[scores] = model.adapter.predict(
+                logits, outputs[1]['boxes'], outputs[1]['deltas'], frame, [sample], True)[0]
+        got = {}
+        for scores in ('mean', 'last'):
+            model.ssga_head.test_scores = scores
+            got[scores] = model.detect_frame(images[0, 2:], sample, 2, True)[0]
+    for scores in ('mean', 'last'):
+        assert_same_instances(got[scores], expected[scores], exact=False)
+    mean, last = got['mean'].scores, got['last'].scores
+    assert mean.shape != last.shape or not torch.allclose(mean, last)
+    with pytest.raises(ValueError, match='scores must be one of'):
+        build('faster_rcnn', test_cfg=dict(scores='max'))
+
+
 def test_unsupported_settings_are_refused():
     model = build('faster_rcnn')
     frame, _ = model.adapter.frame_objects(

@@ -10,7 +10,7 @@ from mmengine.dist import all_gather_object, is_main_process
 from mmengine.hooks import Hook
 from mmengine.model import is_model_wrapper
 
-TEST_SETTINGS = ('delta', 'max_stages', 'stop_on')
+TEST_SETTINGS = ('delta', 'max_stages', 'stop_on', 'scores')
 
 
 @HOOKS.register_module()
@@ -88,9 +88,11 @@ class DynamicStopHook(Hook):
             return
         runner.logger.info(
             f'SSGA {mode}: delta={head.delta} on {head.stop_on}, max_stages={head.test_stages}, '
+            f'scores={head.test_scores}, '
             f'mean stages used {mean:.3f} over {len(used)} frames, histogram {histogram}')
         with open(osp.join(runner.work_dir, f'stages_used_{mode}.json'), 'w') as f:
             json.dump(dict(delta=head.delta, stop_on=head.stop_on, max_stages=head.test_stages,
+                           scores=head.test_scores,
                            mean=mean, histogram=histogram, per_frame=used), f)
 
     def before_val_epoch(self, runner) -> None:

@@ -27,7 +27,7 @@ class SSGAVideoDetector(BaseVideoDetector):
             ``dict(config=PATH, **overrides)`` to take it from a config file.
         ssga_head (dict): a ``StepwiseGLAHead`` config; ``embed_dims`` and
             ``cls_out_channels`` default to the detector's. Its ``test_cfg`` (``delta``,
-            ``max_stages``, ``stop_on``) is the one home of the test-time settings.
+            ``max_stages``, ``stop_on``, ``scores``) is the one home of the test-time settings.
         **kwargs: ``BaseVideoDetector``'s (frozen_detector, unfrozen_detector_modules,
             stage_order, adapter, data_preprocessor, init_cfg, rescoring); the frozen
             detector's classification heads train unless ``unfrozen_detector_modules``
@@ -103,9 +103,9 @@ class SSGAVideoDetector(BaseVideoDetector):
                      rescale: bool) -> Tuple[InstanceData, NeighbourFrame, dict]:
         frame, current, outputs = self.refine_frame(image, data_sample, frame_id,
                                                     self.ssga_head.delta)
-        final = outputs[-1] if outputs else dict(logits=frame.logits, boxes=frame.boxes,
-                                                 deltas=None)
-        results = self.adapter.predict(final['logits'], final['boxes'], final['deltas'], frame,
+        final = outputs[-1] if outputs else dict(boxes=frame.boxes, deltas=None)
+        logits = self.ssga_head.final_logits(frame, outputs)
+        results = self.adapter.predict(logits, final['boxes'], final['deltas'], frame,
                                        [data_sample], rescale)[0]
         return results, current, dict(stages_used=len(outputs))
 

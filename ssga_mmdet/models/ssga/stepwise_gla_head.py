@@ -42,6 +42,7 @@ DEFAULT_ROI_EXTRACTOR = dict(
     out_channels=256,
     featmap_strides=[8, 16, 32, 64])
 STOP_ON = ('predictions', 'embeds', 'scores')
+TEST_SCORES = ('last', 'mean')
 
 
 @MODELS.register_module()
@@ -100,7 +101,12 @@ class StepwiseGLAHead(BaseModule):
             ``stop_on`` (which outputs: 'scores', the class probabilities of stage i and
             i-1, unweighted; 'predictions', class distributions and boxes, score-weighted;
             or 'embeds', dE_i and dE_{i-1}; see the module docstring) and
-            ``max_stages`` (None: all trained stages). All can change after training.
+            ``max_stages`` (None: all trained stages), ``scores`` (the logits a frame reports:
+            'last', the last stage's, the paper's; 'mean', the mean of the base's and every
+            stage's that ran, as Cascade R-CNN averages its stages' scores at test: the
+            base's own confidence keeps a say where the stages, finetuned on videos the
+            frozen base had memorised, grow confident on frames they are not better on; see
+            the study note for what it trades). All can change after training.
     """
 
     def __init__(self,
@@ -134,10 +140,10 @@ class StepwiseGLAHead(BaseModule):
         if local_features != NEIGHBOUR_EMBEDS and len(glimpse_scales) != num_stages:
             raise ValueError(f'glimpse_scales needs one scale per stage: {num_stages} stages, '
                              f'{len(glimpse_scales)} scales {tuple(glimpse_scales)}')
-        unknown = set(test_cfg) - {'delta', 'stop_on', 'max_stages'}
+        unknown = set(test_cfg) - {'delta', 'stop_on', 'max_stages', 'scores'}
         if unknown:
             raise ValueError(f'unknown test_cfg keys {sorted(unknown)}; known: delta, stop_on, '
-                             f'max_stages')
+                             f'max_stages, scores')
         self.num_stages = num_stages
         self.local_features = local_features
         if local_features == NEIGHBOUR_EMBEDS:
@@ -179,6 +185,10 @@ class StepwiseGLAHead(BaseModule):
         if self.stop_on not in STOP_ON:
             raise ValueError(f'test_cfg.stop_on must be one of {STOP_ON}, got {self.stop_on!r}')
         self.max_stages = test_cfg.get('max_stages', None)
+        self.test_scores = test_cfg.get('scores', 'last')
+        if self.test_scores not in TEST_SCORES:
+            raise ValueError(f'test_cfg.scores must be one of {TEST_SCORES}, '
+                             f'got {self.test_scores!r}')
 
     @property
     def test_stages(self) -> int:
@@ -312,6 +322,16 @@ class StepwiseGLAHead(BaseModule):
                         break
                     embeds, logits, prev_probs, prev_scores = new_embeds, new_logits, probs, scores
         return outputs
+
+    def final_logits(self, frame: FrameObjects, outputs: List[dict]) -> Tensor:
+        """(B, N, K) the logits a frame reports: the last stage's (``test_cfg.scores='last'``,
+        the paper's), or the mean of the base's and every stage's that ran ('mean', Cascade
+        R-CNN's test-time average of its stages' classification scores)."""
+        if not outputs:
+            return frame.logits
+        if self.test_scores == 'last':
+            return outputs[-1]['logits']
+        return torch.stack([frame.logits] + [o['logits'] for o in outputs]).mean(0)
 
     def matched(self, boxes_xyxy: Tensor, neighbour: NeighbourFrame, values: Tensor,
                 fallback: Tensor) -> Tensor:
