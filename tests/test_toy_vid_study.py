@@ -31,6 +31,7 @@ def test_stage_variants_change_head_and_sampler_together(num):
     cfg = ssga_cfg(study.stages_options(num))
     head, sample = cfg.model.ssga_head, cfg.train_dataloader.dataset.pipeline[0]
     assert head.num_stages == num == len(head.glimpse_scales) == sample.num_ref_frames
+    assert len(cfg.model.adapter.stage_iou_thrs) == num
     assert sample.type == 'PastRefFrameSample' and sample.frame_range >= num
 
 

@@ -22,7 +22,7 @@ FAMILY = ['faster_rcnn', 'cascade_rcnn']
 GT_BOXES = torch.tensor([[10., 12., 30., 40.], [35., 5., 60., 30.]])
 
 
-def build(name, num_stages=2, frozen_modules=None, **head):
+def build(name, num_stages=2, frozen_modules=None, adapter=None, **head):
     torch.manual_seed(0)
     head = {**dict(num_stages=num_stages, glimpse_scales=(2.0, 1.5, 1.2, 1.0)[-num_stages:],
                    roi_extractor=dict(
@@ -30,7 +30,8 @@ def build(name, num_stages=2, frozen_modules=None, **head):
                        roi_layer=dict(type='RoIAlign', output_size=7, sampling_ratio=2),
                        featmap_strides=[4, 8, 16, 32])), **head}
     model = MODELS.build(dict(type='SSGAVideoDetector', detector=tiny_detector_cfg(name),
-                              ssga_head=head, unfrozen_detector_modules=frozen_modules))
+                              ssga_head=head, unfrozen_detector_modules=frozen_modules,
+                              adapter=adapter))
     model.init_weights()
     assert isinstance(model.adapter, TwoStageAdapter)
     return model
@@ -287,6 +288,31 @@ def test_stage_targets_are_aligned_with_the_objects(name, stage_targets):
     assert float(losses['loss_cls']) < 1e-6 and float(losses['loss_bbox']) < 1e-5
     wrong = adapter.stage_loss(dict(stage, deltas=deltas + 0.5), frame, samples)
     assert float(wrong['loss_bbox']) > 0.1
+
+
+def test_stage_iou_thrs_label_each_stage_at_its_own_threshold():
+    """stage_iou_thrs=(0.5, 0.7): boxes at IoU 0.6 with a GT box are that GT's class for
+    stage 1 and background for stage 2 (Cascade R-CNN's rising thresholds); one threshold
+    per stage is required."""
+    model = build('faster_rcnn', num_stages=2, adapter=dict(stage_iou_thrs=(0.5, 0.7)))
+    model.eval()
+    adapter = model.adapter
+    sample = frame_sample(0)
+    shifted = GT_BOXES[:1] + torch.tensor([5., 0., 5., 0.])  # IoU 0.6 with GT box 0
+    assert abs(float(bbox_overlaps(shifted, GT_BOXES[:1])) - 0.6) < 1e-6
+    with torch.no_grad():
+        frame = adapter.objects(adapter.extract_feat(torch.randn(1, 3, H, W)),
+                                [shifted.repeat(10, 1)], [sample.metainfo])
+    prev = frame.boxes
+    as_gt_class = torch.nn.functional.one_hot(torch.ones(1, 10, dtype=torch.long), 4) * 50.
+    stage = dict(logits=as_gt_class, boxes=prev, deltas=torch.zeros_like(prev),
+                 prev_boxes=prev)
+    assert float(adapter.stage_loss(stage, frame, [sample], 0)['acc']) == 100.0
+    assert float(adapter.stage_loss(stage, frame, [sample], 1)['acc']) == 0.0
+    with pytest.raises(ValueError, match='one threshold per stage'):
+        build('faster_rcnn', num_stages=2, adapter=dict(stage_iou_thrs=(0.5, 0.6, 0.7)))
+    with pytest.raises(ValueError, match='must lie in'):
+        build('faster_rcnn', num_stages=1, adapter=dict(stage_iou_thrs=(1.5,)))
 
 
 @pytest.mark.parametrize('name', FAMILY)

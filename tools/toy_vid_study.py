@@ -59,11 +59,16 @@ ROIS_CFG = 'configs/ssga/ssga-rois_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.
 # glimpse scale of stage i when a model has l stages: farthest frame (stage 1) widest
 GLIMPSE_SCALES = {1: [3.0], 2: [3.0, 2.0], 3: [3.0, 2.0, 1.5], 4: [3.0, 2.0, 1.5, 1.0],
                   8: [3.0, 2.5, 2.0, 1.75, 1.5, 1.25, 1.0, 1.0]}
+# stage i's foreground IoU threshold when a model has l stages: rising as the shipped
+# config's (0.5, 0.6, 0.7, 0.7)
+STAGE_IOU_THRS = {1: [0.5], 2: [0.5, 0.6], 3: [0.5, 0.6, 0.7], 4: [0.5, 0.6, 0.7, 0.7],
+                  8: [0.5, 0.55, 0.6, 0.65, 0.7, 0.7, 0.7, 0.7]}
 
 
 def stages_options(num: int) -> list:
     return [f'model.ssga_head.num_stages={num}',
             f'model.ssga_head.glimpse_scales={GLIMPSE_SCALES[num]}'.replace(' ', ''),
+            f'model.adapter.stage_iou_thrs={STAGE_IOU_THRS[num]}'.replace(' ', ''),
             f'train_dataloader.dataset.pipeline.0.num_ref_frames={num}',
             f'train_dataloader.dataset.pipeline.0.frame_range={max(8, num)}']
 

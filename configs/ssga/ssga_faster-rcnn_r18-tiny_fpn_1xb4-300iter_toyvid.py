@@ -9,7 +9,11 @@ num_stages = {{_base_.num_ref_frames}}
 model = dict(
     type='SSGAVideoDetector',
     detector=dict(config='{{ fileDirname }}/../toy/faster-rcnn_r18-tiny_fpn_1xb8-4e_toyvid.py'),
-    adapter=dict(num_objects=100),
+    # Stage i's objects are foreground from IoU 0.5, 0.6, 0.7, 0.7 with a GT box (Cascade
+    # R-CNN's rising thresholds): with the R-CNN's 0.5 at every stage the last stage scored
+    # the loose and the tight boxes around an object alike, so after NMS a loose one often
+    # won, and COCO AP75 on clean val frames fell below the base's.
+    adapter=dict(num_objects=100, stage_iou_thrs=(0.5, 0.6, 0.7, 0.7)),
     frozen_detector=True,
     unfrozen_detector_modules=[],
     stage_order={{_base_.stage_order}},

@@ -47,6 +47,10 @@ class SSGAVideoDetector(BaseVideoDetector):
                              f'with the base detector\'s box head; '
                              f'{type(self.detector).__name__} has none (use \'roi_conv\' or '
                              f'\'neighbour_embeds\')')
+        thrs = getattr(self.adapter, 'stage_iou_thrs', ())
+        if thrs and len(thrs) != self.ssga_head.num_stages:
+            raise ValueError(f'adapter.stage_iou_thrs {thrs} names {len(thrs)} stages, the head '
+                             f'has {self.ssga_head.num_stages}: one threshold per stage')
 
     # ---------------------------------------------------------------- training
     def loss(self, inputs: Tensor, data_samples: List[TrackDataSample]) -> Dict[str, Tensor]:
@@ -55,7 +59,7 @@ class SSGAVideoDetector(BaseVideoDetector):
         losses = {f'base.{k}': v for k, v in (base_losses or {}).items()}
         neighbours = self._reference_neighbours(clip, frame)
         for i, out in enumerate(self.ssga_head(frame, neighbours, self.adapter)):
-            stage_losses = self.adapter.stage_loss(out, frame, clip.key_samples)
+            stage_losses = self.adapter.stage_loss(out, frame, clip.key_samples, i)
             losses.update({f's{i + 1}.{k}': v for k, v in stage_losses.items()})
         return losses
 

@@ -78,7 +78,7 @@ class DetectorAdapter(metaclass=ABCMeta):
 
     @abstractmethod
     def stage_loss(self, stage: dict, frame: FrameObjects,
-                   data_samples: List[DetDataSample]) -> Dict[str, Tensor]:
+                   data_samples: List[DetDataSample], index: int = 0) -> Dict[str, Tensor]:
         """One stage's loss, computed the way the base detector computes its own, from the
         head's output for that stage (``logits``, ``boxes`` B_i, ``deltas``, ``prev_boxes``
         B_{i-1})."""

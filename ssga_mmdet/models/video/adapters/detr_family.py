@@ -76,7 +76,7 @@ class DETRFamilyAdapter(DetectorAdapter):
         return logits.softmax(-1)
 
     def stage_loss(self, stage: dict, frame: FrameObjects,
-                   data_samples: List[DetDataSample]) -> Dict[str, Tensor]:
+                   data_samples: List[DetDataSample], index: int = 0) -> Dict[str, Tensor]:
         loss_cls, loss_bbox, loss_iou = self.detector.bbox_head.loss_by_feat_single(
             stage['logits'], stage['boxes'], [s.gt_instances for s in data_samples],
             [s.metainfo for s in data_samples])

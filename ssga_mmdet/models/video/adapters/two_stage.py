@@ -23,7 +23,7 @@ head's loss on targets from the detector's R-CNN assigner and sampler (the last 
 stage's train_cfg for Cascade), applied to the boxes ``stage_targets`` names.
 """
 import copy
-from typing import Dict, List, Optional, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import torch
 from mmdet.models.roi_heads import CascadeRoIHead
@@ -65,15 +65,25 @@ class TwoStageAdapter(DetectorAdapter):
             B_{i-1}; 'rois' avoids asking it for a new meaning of its scores, but on the
             ToyVID study it also gave up the degraded-frame gain (the report's ablation
             'rois_labels'), so it is an option, not the default.
+        stage_iou_thrs (Sequence[float], optional): one IoU threshold per SSGA stage, the
+            box overlap with a GT box from which stage i's object is foreground (below it
+            background), as Cascade R-CNN raises its stages' thresholds (0.5, 0.6, 0.7): a
+            later stage is then asked which of the boxes around an object are tight, so
+            the score a frame reports ranks the well-placed duplicate first. None: every
+            stage takes the R-CNN assigner's thresholds as they are.
     """
 
     def __init__(self, detector: nn.Module, num_objects: int = 300,
-                 stage_targets: str = 'stage_input'):
+                 stage_targets: str = 'stage_input',
+                 stage_iou_thrs: Optional[Sequence[float]] = None):
         super().__init__(detector)
         if stage_targets not in STAGE_TARGETS:
             raise ValueError(f'stage_targets must be one of {STAGE_TARGETS}, '
                              f'got {stage_targets!r}')
         self.stage_targets = stage_targets
+        self.stage_iou_thrs = tuple(float(t) for t in (stage_iou_thrs or ()))
+        if not all(0 < t < 1 for t in self.stage_iou_thrs):
+            raise ValueError(f'stage_iou_thrs must lie in (0, 1), got {self.stage_iou_thrs}')
         if not getattr(detector, 'with_rpn', False):
             raise ValueError(f'{type(detector).__name__} has no rpn_head: TwoStageAdapter takes '
                              f'its objects from the RPN (precomputed proposals unsupported)')
@@ -108,6 +118,9 @@ class TwoStageAdapter(DetectorAdapter):
             cfg = copy.deepcopy(rcnn_train_cfg)
             cfg.sampler.add_gt_as_proposals = False
             self._assigner = TASK_UTILS.build(cfg.assigner)
+            self._stage_assigners = [
+                TASK_UTILS.build(dict(cfg.assigner, pos_iou_thr=t, neg_iou_thr=t, min_pos_iou=t))
+                for t in self.stage_iou_thrs]
             self._sampler = TASK_UTILS.build(cfg.sampler, default_args=dict(context=roi_head))
             if isinstance(self._sampler, (OHEMSampler, ScoreHLRSampler)):
                 raise ValueError(f'{type(self._sampler).__name__} ranks RoIs by the base '
@@ -277,15 +290,19 @@ class TwoStageAdapter(DetectorAdapter):
 
     # ---------------------------------------------------------------- loss and results
     def stage_loss(self, stage: dict, frame: FrameObjects,
-                   data_samples: List[DetDataSample]) -> Dict[str, Tensor]:
-        """The bbox head's loss (loss_cls, acc, loss_bbox) on the objects the R-CNN sampler
-        draws after assigning GT to the ``stage_targets`` boxes; regression targets are
+                   data_samples: List[DetDataSample], index: int = 0) -> Dict[str, Tensor]:
+        """The bbox head's loss (loss_cls, acc, loss_bbox) of stage ``index`` (from 0) on the
+        objects the R-CNN sampler draws after assigning GT to the ``stage_targets`` boxes (at
+        ``stage_iou_thrs[index]`` when given); regression targets are
         encoded against B_{i-1}, the boxes the stage's deltas apply to. Class-specific heads
         get the class-agnostic deltas repeated for every class (the loss reads the GT
         class's copy)."""
         if self._rcnn_train_cfg is None:
             raise ValueError('the detector has no train_cfg.rcnn: stage losses need its '
                              'assigner and sampler')
+        if self._stage_assigners and index >= len(self._stage_assigners):
+            raise ValueError(f'stage {index + 1} has no IoU threshold: stage_iou_thrs '
+                             f'{self.stage_iou_thrs} names {len(self._stage_assigners)} stages')
         head = self.head
         logits, deltas, prev = stage['logits'], stage['deltas'], stage['prev_boxes']
         labelled = frame.state['rois'] if self.stage_targets == 'rois' else prev
@@ -294,8 +311,9 @@ class TwoStageAdapter(DetectorAdapter):
         sampling_results, picked = [], []
         for b in range(len(data_samples)):
             idx = frame.state['valid'][b].nonzero()[:, 0]
-            assigned = self._assigner.assign(InstanceData(priors=labelled[b, idx]), gts[b],
-                                             gts_ignore[b])
+            assigner = self._stage_assigners[index] if self._stage_assigners else self._assigner
+            assigned = assigner.assign(InstanceData(priors=labelled[b, idx]), gts[b],
+                                       gts_ignore[b])
             drawn = self._sampler.sample(assigned, InstanceData(priors=labelled[b, idx]), gts[b])
             # the same draw, its targets encoded against B_{i-1}
             sampling_results.append(SamplingResult(
