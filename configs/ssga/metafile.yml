@@ -73,11 +73,11 @@ Models:
   - Task: Video Object Detection
     Dataset: ToyVID
     Metrics:
-      box AP: 25.7
-      box AP@0.5: 44.5
-      box AP@0.5 (degraded frames): 34.0
-      box AP@0.5 (clean frames): 49.2
-      VID AP@0.5: 45.5
+      box AP: 28.9
+      box AP@0.5: 46.1
+      box AP@0.5 (degraded frames): 34.3
+      box AP@0.5 (clean frames): 51.1
+      VID AP@0.5: 46.8
   Weights: not released
 - Name: ssga_faster-rcnn_r50_fpn_8xb1-7e_imagenetvid
   In Collection: SSGA-Net
