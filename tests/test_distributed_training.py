@@ -35,6 +35,7 @@ HELD_EQUAL = [
     'model.detector.train_cfg.rcnn.assigner.min_pos_iou=0.01',
     'model.detector.train_cfg.rcnn.assigner.match_low_quality=True',
     'model.detector.train_cfg.rcnn.sampler.pos_fraction=1.0',
+    'model.adapter.stage_iou_thrs=None',  # the assigner above at every stage
     'param_scheduler=[]',  # constant lr 5e-4: the warm-up's 5e-6 would move nothing
 ]
 LOSS_RTOL = 1e-5  # float32 sums in another order differ by ~1e-7 relative
