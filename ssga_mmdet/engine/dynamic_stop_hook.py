@@ -10,7 +10,7 @@ from mmengine.dist import all_gather_object, is_main_process
 from mmengine.hooks import Hook
 from mmengine.model import is_model_wrapper
 
-TEST_SETTINGS = ('delta', 'max_stages', 'stop_on', 'scores')
+from ..models.ssga.stepwise_gla_head import TEST_CFG_KEYS
 
 
 @HOOKS.register_module()
@@ -30,7 +30,7 @@ class DynamicStopHook(Hook):
 
     def __init__(self, **settings):
         for key in settings:
-            if key in TEST_SETTINGS:
+            if key in TEST_CFG_KEYS:
                 raise ValueError(f'DynamicStopHook no longer takes {key}: set it where the '
                                  f'model reads it, model.ssga_head.test_cfg.{key} (e.g. '
                                  f'--cfg-options model.ssga_head.test_cfg.{key}=...)')

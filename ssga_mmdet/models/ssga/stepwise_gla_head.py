@@ -43,6 +43,7 @@ DEFAULT_ROI_EXTRACTOR = dict(
     featmap_strides=[8, 16, 32, 64])
 STOP_ON = ('predictions', 'embeds', 'scores')
 TEST_SCORES = ('last', 'mean')
+TEST_CFG_KEYS = ('delta', 'stop_on', 'max_stages', 'scores')  # the one home of each
 
 
 @MODELS.register_module()
@@ -104,9 +105,9 @@ class StepwiseGLAHead(BaseModule):
             ``max_stages`` (None: all trained stages), ``scores`` (the logits a frame reports:
             'last', the last stage's, the paper's; 'mean', the mean of the base's and every
             stage's that ran, as Cascade R-CNN averages its stages' scores at test: the
-            base's own confidence keeps a say where the stages, finetuned on videos the
-            frozen base had memorised, grow confident on frames they are not better on; see
-            the study note for what it trades). All can change after training.
+            base's own confidence keeps a say, which gives back some of the stages' gain on
+            degraded frames for some on clean ones; see the study note). All can change
+            after training.
     """
 
     def __init__(self,
@@ -140,10 +141,10 @@ class StepwiseGLAHead(BaseModule):
         if local_features != NEIGHBOUR_EMBEDS and len(glimpse_scales) != num_stages:
             raise ValueError(f'glimpse_scales needs one scale per stage: {num_stages} stages, '
                              f'{len(glimpse_scales)} scales {tuple(glimpse_scales)}')
-        unknown = set(test_cfg) - {'delta', 'stop_on', 'max_stages', 'scores'}
+        unknown = set(test_cfg) - set(TEST_CFG_KEYS)
         if unknown:
-            raise ValueError(f'unknown test_cfg keys {sorted(unknown)}; known: delta, stop_on, '
-                             f'max_stages, scores')
+            raise ValueError(f'unknown test_cfg keys {sorted(unknown)}; known: '
+                             f'{", ".join(TEST_CFG_KEYS)}')
         self.num_stages = num_stages
         self.local_features = local_features
         if local_features == NEIGHBOUR_EMBEDS:

@@ -300,9 +300,7 @@ class TwoStageAdapter(DetectorAdapter):
         if self._rcnn_train_cfg is None:
             raise ValueError('the detector has no train_cfg.rcnn: stage losses need its '
                              'assigner and sampler')
-        if self._stage_assigners and index >= len(self._stage_assigners):
-            raise ValueError(f'stage {index + 1} has no IoU threshold: stage_iou_thrs '
-                             f'{self.stage_iou_thrs} names {len(self._stage_assigners)} stages')
+        assigner = self._stage_assigners[index] if self._stage_assigners else self._assigner
         head = self.head
         logits, deltas, prev = stage['logits'], stage['deltas'], stage['prev_boxes']
         labelled = frame.state['rois'] if self.stage_targets == 'rois' else prev
@@ -311,7 +309,6 @@ class TwoStageAdapter(DetectorAdapter):
         sampling_results, picked = [], []
         for b in range(len(data_samples)):
             idx = frame.state['valid'][b].nonzero()[:, 0]
-            assigner = self._stage_assigners[index] if self._stage_assigners else self._assigner
             assigned = assigner.assign(InstanceData(priors=labelled[b, idx]), gts[b],
                                        gts_ignore[b])
             drawn = self._sampler.sample(assigned, InstanceData(priors=labelled[b, idx]), gts[b])
