@@ -92,6 +92,20 @@ def test_gather_roi_extractor_has_mmdets_features_and_feature_gradients(sampling
         gather(tuple(feats), rois, roi_scale_factor=1.5)
 
 
+def test_gather_roi_align_samples_as_told_when_given_a_sampling_ratio():
+    """An override of the extractor's sampling ratio gives what mmcv gives at that ratio."""
+    gen = torch.Generator().manual_seed(2)
+    feats = [torch.randn(1, 16, 96 // s, 128 // s, generator=gen) for s in (4, 8, 16, 32)]
+    rois = random_rois(100, 1, 110, gen)
+    adaptive = extractor(sampling_ratio=0)
+    for ratio in (1, 2):
+        torch.testing.assert_close(GatherRoIAlign(adaptive, sampling_ratio=ratio)(feats, rois),
+                                   extractor(sampling_ratio=ratio)(feats, rois),
+                                   atol=1e-5, rtol=1e-5)
+    with pytest.raises(ValueError, match='sampling_ratio=-1'):
+        GatherRoIAlign(adaptive, sampling_ratio=-1)
+
+
 def test_gather_roi_align_refuses_what_it_does_not_compute():
     for cfg in (dict(type='RoIAlign', output_size=7, sampling_ratio=-1),
                 dict(type='RoIAlign', output_size=7, sampling_ratio=2, pool_mode='max'),

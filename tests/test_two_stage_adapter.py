@@ -1,6 +1,7 @@
 """SSGAVideoDetector around mmdet's own Faster R-CNN and Cascade R-CNN configs (shrunk):
 training step, exactness of the untrained model, top-K objects, stage targets, online
 inference — on CPU with tiny inputs."""
+import copy
 import sys
 from pathlib import Path
 
@@ -218,6 +219,33 @@ def test_memory_keeps_the_best_scoring_objects_with_their_box_embeddings():
     torch.testing.assert_close(kept.embeds[0], every.embeds[0, best], atol=1e-5, rtol=1e-5)
     with pytest.raises(ValueError, match='memory_objects'):
         build('faster_rcnn', memory_objects=0, **NEIGHBOUR_EMBEDS)
+
+
+def test_box_embeds_sample_the_boxes_at_the_reembedding_sampling_ratio():
+    """adapter reembed_sampling_ratio=r: the memory's B_0 embeddings are the box head's
+    on RoIAlign features with r x r samples per bin (the base's extractor otherwise, whose
+    mmdet default 0 samples ceil(bin size) per axis, several times more on large boxes)."""
+    model = build('faster_rcnn', num_stages=1, adapter=dict(reembed_sampling_ratio=1),
+                  **NEIGHBOUR_EMBEDS)
+    default = build('faster_rcnn', num_stages=1, **NEIGHBOUR_EMBEDS)
+    adapter = model.adapter
+    extractor_cfg = copy.deepcopy(
+        tiny_detector_cfg('faster_rcnn')['roi_head']['bbox_roi_extractor'])
+    assert extractor_cfg['roi_layer']['sampling_ratio'] == 0
+    extractor_cfg['roi_layer']['sampling_ratio'] = 1
+    one_sample = MODELS.build(extractor_cfg)
+    with torch.no_grad():
+        feats = adapter.extract_feat(torch.randn(1, 3, H, W))
+        frame, _ = adapter.frame_objects(feats, [frame_sample(0)])
+        rois = torch.cat([frame.boxes_xyxy.new_zeros(frame.boxes_xyxy.shape[1], 1),
+                          frame.boxes_xyxy[0]], 1)
+        expected = adapter.embed_rois(one_sample(feats[:4], rois))
+        own = default.adapter.embed_rois(default.adapter.roi_features(feats, rois))
+        got = adapter.box_embeds(frame)[0]
+        torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(default.adapter.box_embeds(frame)[0], own,
+                                   atol=1e-5, rtol=1e-5)
+        assert not torch.allclose(got, own, atol=1e-3)
 
 
 @pytest.mark.parametrize('memory_objects', [None, 5])

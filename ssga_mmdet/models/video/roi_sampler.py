@@ -68,16 +68,21 @@ class GatherRoIAlign(nn.Module):
             says why an extractor is not one. ``sampling_ratio`` 0 (mmdet's R-CNN default)
             samples ceil(bin size) points per bin and axis, as mmcv does, each RoI its own
             count: the bags are padded to the largest count with zero weights.
+        sampling_ratio (int, optional): samples per bin and axis instead of the extractor's
+            (an approximation of its features, for a caller that measured it); None: its own.
     """
 
-    def __init__(self, extractor: nn.Module):
+    def __init__(self, extractor: nn.Module, sampling_ratio: Optional[int] = None):
         super().__init__()
         reason = self.unsupported(extractor)
         if reason:
             raise ValueError(f'GatherRoIAlign: {reason}; use roi_align=\'mmcv\'')
         layer = extractor.roi_layers[0]
         self.output_size = tuple(layer.output_size)
-        self.sampling_ratio = int(layer.sampling_ratio)
+        self.sampling_ratio = int(layer.sampling_ratio if sampling_ratio is None
+                                  else sampling_ratio)
+        if self.sampling_ratio < 0:
+            raise ValueError(f'GatherRoIAlign: sampling_ratio={self.sampling_ratio}, 0 or more')
         self.aligned = bool(layer.aligned)
         self.strides = tuple(float(s) for s in extractor.featmap_strides)
         self.finest_scale = float(extractor.finest_scale)

@@ -71,11 +71,17 @@ class TwoStageAdapter(DetectorAdapter):
             later stage is then asked which of the boxes around an object are tight, so
             the score a frame reports ranks the well-placed duplicate first. None: every
             stage takes the R-CNN assigner's thresholds as they are.
+        reembed_sampling_ratio (int, optional): RoIAlign samples per bin and axis when
+            ``box_embeds`` embeds a frame's B_0 for the memory (``GatherRoIAlign``'s). None:
+            as the base's RoI extractor, whose mmdet default 0 takes ceil(bin size) per axis
+            and pads every box's bins to the largest box's count; 2 reads a fixed 2 x 2, an
+            approximation of the same embedding (the study note measures it).
     """
 
     def __init__(self, detector: nn.Module, num_objects: int = 300,
                  stage_targets: str = 'stage_input',
-                 stage_iou_thrs: Optional[Sequence[float]] = None):
+                 stage_iou_thrs: Optional[Sequence[float]] = None,
+                 reembed_sampling_ratio: Optional[int] = None):
         super().__init__(detector)
         if stage_targets not in STAGE_TARGETS:
             raise ValueError(f'stage_targets must be one of {STAGE_TARGETS}, '
@@ -104,8 +110,12 @@ class TwoStageAdapter(DetectorAdapter):
         # box_embeds' RoIs, once per frame: mmcv's CPU RoIAlign loops value by value, the
         # gather computes the same numbers at a fraction of its time (roi_sampler.py)
         extractor = self._stages[-1][0]
-        self._box_roi_align = (GatherRoIAlign(extractor)
-                               if GatherRoIAlign.unsupported(extractor) is None else None)
+        self._box_roi_align = None
+        if GatherRoIAlign.unsupported(extractor) is None:
+            self._box_roi_align = GatherRoIAlign(extractor, reembed_sampling_ratio)
+        elif reembed_sampling_ratio is not None:
+            raise ValueError(f'reembed_sampling_ratio needs a RoI extractor that '
+                             f'GatherRoIAlign computes: {GatherRoIAlign.unsupported(extractor)}')
         self.embed_dims = head.shared_out_channels
         self.cls_out_channels = head.fc_cls.out_features  # num_classes + 1
         # The paper finetunes the classification heads: every cascade stage's fc_cls.
