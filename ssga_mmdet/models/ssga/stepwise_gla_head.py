@@ -301,7 +301,8 @@ class StepwiseGLAHead(BaseModule):
                         boxes_xyxy = None if last else adapter.to_xyxy(boxes, frame)
                     outputs.append(dict(logits=new_logits, boxes=boxes, deltas=deltas,
                                         embeds=new_embeds, prev_boxes=prev_boxes))
-                    if delta is None or last:
+                    # an agreement is at most 1: with delta >= 1 no frame stops early
+                    if delta is None or delta >= 1.0 or last:
                         embeds, logits = new_embeds, new_logits
                         continue
                     with record_function(STOP):
