@@ -8,7 +8,11 @@ model = dict(
         config='mmdet::faster_rcnn/faster-rcnn_r50_fpn_1x_coco.py',
         backbone=dict(init_cfg=None),  # weights come from load_from, not ImageNet
         roi_head=dict(bbox_head=dict(num_classes=30))),
-    adapter=dict(num_objects=300),  # refine the top-300 proposals, not all 1000
+    # Refine the top-300 proposals, not all 1000. Stage i's objects are foreground from IoU
+    # 0.5, 0.6, 0.7, 0.7 with a GT box (Cascade R-CNN's rising thresholds, as the ToyVID
+    # config: with 0.5 at every stage the last stage scored loose and tight boxes alike and
+    # clean-frame AP75 fell below the base's on every ToyVID dataset; see configs/ssga/README).
+    adapter=dict(num_objects=300, stage_iou_thrs=(0.5, 0.6, 0.7, 0.7)),
     ssga_head=dict(
         # The lean stage of the ToyVID study: the 1024-d RoI embeddings are aggregated in
         # 256-d, sigma works in that width and N_box is one linear layer like the base's own
