@@ -13,7 +13,12 @@ model = dict(
     # R-CNN's rising thresholds): with the R-CNN's 0.5 at every stage the last stage scored
     # the loose and the tight boxes around an object alike, so after NMS a loose one often
     # won, and COCO AP75 on clean val frames fell below the base's.
-    adapter=dict(num_objects=100, stage_iou_thrs=(0.5, 0.6, 0.7, 0.7)),
+    # The memory's B_0 are re-embedded from 2 x 2 samples per RoI bin, not the base's
+    # adaptive ceil(bin size) (up to 5 x 5 on the largest toy boxes): remember, SSGA's one
+    # fixed cost per frame, is then about a quarter cheaper, for the same embedding within
+    # a few percent (the study note measures both).
+    adapter=dict(num_objects=100, stage_iou_thrs=(0.5, 0.6, 0.7, 0.7),
+                 reembed_sampling_ratio=2),
     frozen_detector=True,
     unfrozen_detector_modules=[],
     stage_order={{_base_.stage_order}},
