@@ -87,7 +87,7 @@ def test_imagenet_vid_data_settings_load_a_fixture(path, tmp_path):
 
 
 def test_plain_mmdet_checkpoint_of_the_base_detector_loads_into_the_wrapper(tmp_path):
-    cfg = Config.fromfile(osp.join(ROOT, 'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py'))
+    cfg = Config.fromfile(osp.join(ROOT, 'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py'))
     base = MODELS.build(Config.fromfile(osp.join(
         ROOT, 'configs/toy/faster-rcnn_r18-tiny_fpn_1xb8-4e_toyvid.py')).model)
     base.init_weights()

@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from test_tools import data_options, load_tool  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-SSGA_CFG = REPO / 'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py'
+SSGA_CFG = REPO / 'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py'
 ITERS = 3
 # What differs between 1 and 2 processes, removed (see the test's docstring).
 HELD_EQUAL = [

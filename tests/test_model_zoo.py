@@ -19,7 +19,7 @@ from tool_loading import load_tool  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 FOLDERS = ('ssga', 'smca_detr', 'selsa')
 METAFILES = [REPO / 'configs' / f / 'metafile.yml' for f in FOLDERS]
-SSGA_TOY = 'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py'
+SSGA_TOY = 'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py'
 DINO_TOY = 'configs/ssga/ssga_dino-3scale_r18-tiny_1xb4-300iter_toyvid.py'
 
 
@@ -91,7 +91,7 @@ def fake_study(root: Path, names=('base', 'ssga4_d0.9', 'ssga4_all', 'selsa4')) 
         runs[run] = values
     (root / 'study.json').write_text(json.dumps(dict(
         device='CPU (test); 2 CPU cores', ssga_config=SSGA_TOY,
-        selsa_config='configs/selsa/selsa_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py',
+        selsa_config='configs/selsa/selsa_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py',
         base_config='configs/toy/faster-rcnn_r18-tiny_fpn_1xb8-4e_toyvid.py')))
     (root / 'report.md').write_text('# ToyVID study\n\n| model | AP50 |\n|---|---|\n'
                                     '| base | 55.5 |\n\n![plot](main_ap50.png)\n')

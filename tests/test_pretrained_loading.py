@@ -33,7 +33,7 @@ from tool_loading import load_tool  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 BASE_CFG = 'configs/toy/faster-rcnn_r18-tiny_fpn_1xb8-4e_toyvid.py'
-SSGA_CFG = 'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py'
+SSGA_CFG = 'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py'
 VID = tuple(name for _, name in IMAGENET_VID_CLASSES)
 _names = itertools.count()
 

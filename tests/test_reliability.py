@@ -35,7 +35,7 @@ from ssga_mmdet.datasets import coco_vid_dataset
 from ssga_mmdet.toy_vid import make_toy_vid
 
 REPO = Path(__file__).resolve().parents[1]
-SSGA_CFG = 'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py'
+SSGA_CFG = 'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py'
 DATA_CFG = REPO / 'configs/_base_/datasets/toy_vid.py'
 VAL_VIDEO = 'toyvid_val_0000'
 

@@ -313,7 +313,7 @@ def test_lean_stage_starts_as_the_identity_and_is_smaller():
     assert deltas.shape == (1, 5, 4) and not deltas.any()
 
 
-SSGA_CFG = 'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py'
+SSGA_CFG = 'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py'
 
 
 def test_benchmark_breakdown_names_every_part_and_both_bases(capsys):

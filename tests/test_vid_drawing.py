@@ -100,7 +100,7 @@ def test_browser_keeps_an_instance_colour_and_flags_degraded_frames(tmp_path):
 def test_browser_on_a_toyvid_config_and_its_errors(tmp_path):
     make_toy_vid(str(tmp_path / 'toy'), num_videos=(1, 1), num_frames=3, size=128)
     tool = load_tool('tools/misc/browse_vid_dataset.py')
-    config = 'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py'
+    config = 'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py'
     repo = Path(__file__).resolve().parents[1]
     tool.main([str(repo / config), '--out', str(tmp_path / 'out'), '--cfg-options',
                f'val_dataloader.dataset.data_root={tmp_path / "toy"}/'])

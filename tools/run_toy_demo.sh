@@ -11,7 +11,7 @@ py=${PYTHON_BIN:-.venv/bin/python}
 data=${TOY_DATA:-data/toy_vid}
 out=${WORK_DIR:-work_dirs/toy_demo}
 base_cfg=configs/toy/faster-rcnn_r18-tiny_fpn_1xb8-4e_toyvid.py
-ssga_cfg=configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py
+ssga_cfg=configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py
 data_opts=(train_dataloader.dataset.data_root="$data/" val_dataloader.dataset.data_root="$data/"
            test_dataloader.dataset.data_root="$data/"
            val_evaluator.ann_file="$data/annotations/toy_vid_val.json"

@@ -53,9 +53,9 @@ BASE_CFG = 'configs/toy/faster-rcnn_r18-tiny_fpn_1xb8-4e_toyvid.py'
 # and gradients, its training about 1.6x faster on the CPU); it is scored and timed as its
 # config says, with mmcv's RoIAlign.
 BASE_TRAIN_OPTIONS = ['model.roi_head.bbox_roi_extractor.type=GatherRoIExtractor']
-SSGA_CFG = 'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py'
+SSGA_CFG = 'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py'
 # the same model reading its local features as RoIs of the neighbour's feature maps
-ROIS_CFG = 'configs/ssga/ssga-rois_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py'
+ROIS_CFG = 'configs/ssga/ssga-rois_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py'
 # glimpse scale of stage i when a model has l stages: farthest frame (stage 1) widest
 GLIMPSE_SCALES = {1: [3.0], 2: [3.0, 2.0], 3: [3.0, 2.0, 1.5], 4: [3.0, 2.0, 1.5, 1.0],
                   8: [3.0, 2.5, 2.0, 1.75, 1.5, 1.25, 1.0, 1.0]}
@@ -350,10 +350,10 @@ def write_single_frame_videos(src: str, dst: str) -> None:
 
 
 # ------------------------------------------------------------ peers: SELSA, box rescoring
-SELSA_CFG = 'configs/selsa/selsa_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py'
+SELSA_CFG = 'configs/selsa/selsa_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py'
 RESCORED_BASE_CFG = 'configs/rescoring/online-rescoring_faster-rcnn_r18-tiny_fpn_toyvid.py'
 RESCORED_SSGA_CFG = ('configs/rescoring/'
-                     'ssga-online-rescoring_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py')
+                     'ssga-online-rescoring_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py')
 # SELSA's two design choices, measured: the paper's cosine similarity instead of
 # mmtracking's scaled dot product, and an aggregator that starts adding nothing
 COSINE = ['model.selsa_head.aggregator.similarity=cosine']

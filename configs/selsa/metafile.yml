@@ -17,12 +17,12 @@ Collections:
     URL: ssga_mmdet/models/selsa/selsa_video_detector.py
     Version: v0.1.0
 Models:
-- Name: selsa_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid
+- Name: selsa_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid
   In Collection: SELSA
-  Config: configs/selsa/selsa_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py
+  Config: configs/selsa/selsa_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py
   Metadata:
     Training Data: ToyVID
-    Iterations: 300
+    Iterations: 600
   Weights: not released
 - Name: selsa_faster-rcnn_r50_fpn_8xb1-7e_imagenetvid
   In Collection: SELSA

@@ -21,12 +21,12 @@ Collections:
     URL: ssga_mmdet/models/ssga/ssga_video_detector.py
     Version: v0.1.0
 Models:
-- Name: ssga-rois_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid
+- Name: ssga-rois_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid
   In Collection: SSGA-Net
-  Config: configs/ssga/ssga-rois_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py
+  Config: configs/ssga/ssga-rois_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py
   Metadata:
     Training Data: ToyVID
-    Iterations: 300
+    Iterations: 600
   Weights: not released
 - Name: ssga_conditional-detr_r50_8xb1-7e_imagenetvid
   In Collection: SSGA-Net
@@ -63,21 +63,21 @@ Models:
     Training Data: ImageNet VID + DET
     Epochs: 7
   Weights: not released
-- Name: ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid
+- Name: ssga_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid
   In Collection: SSGA-Net
-  Config: configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py
+  Config: configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py
   Metadata:
     Training Data: ToyVID
-    Iterations: 300
+    Iterations: 600
   Results:
   - Task: Video Object Detection
     Dataset: ToyVID
     Metrics:
-      box AP: 28.9
-      box AP@0.5: 46.1
-      box AP@0.5 (degraded frames): 34.3
-      box AP@0.5 (clean frames): 51.1
-      VID AP@0.5: 46.8
+      box AP: 30.1
+      box AP@0.5: 47.1
+      box AP@0.5 (degraded frames): 36.0
+      box AP@0.5 (clean frames): 52.0
+      VID AP@0.5: 47.7
   Weights: not released
 - Name: ssga_faster-rcnn_r50_fpn_8xb1-7e_imagenetvid
   In Collection: SSGA-Net

@@ -6,7 +6,7 @@
 # training losses on DINO did not fall, and higher rates lost the base's accuracy.
 # A neighbour query's own decoder state as L_i (`local_features='neighbour_embeds'`, the toy
 # Faster R-CNN's) lost clean-frame AP on DINO where the grouped conv did not.
-_base_ = ['./ssga-rois_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py']
+_base_ = ['./ssga-rois_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py']
 
 model = dict(
     # the whole base comes from load_from: its backbone's own start is not read
@@ -19,3 +19,11 @@ model = dict(
         roi_extractor=dict(roi_layer=dict(output_size=5, sampling_ratio=1), out_channels=128,
                            featmap_strides=[8, 16, 32])))
 optim_wrapper = dict(optimizer=dict(lr=1e-4))
+# 300 iterations, the schedule its recipe was measured with (the Faster R-CNN's is longer)
+max_iters = 300
+train_cfg = dict(max_iters=max_iters, val_interval=max_iters)
+param_scheduler = [
+    dict(type='LinearLR', start_factor=0.01, by_epoch=False, begin=0, end=50),
+    dict(type='MultiStepLR', by_epoch=False, milestones=[250], gamma=0.1)
+]
+default_hooks = dict(checkpoint=dict(interval=max_iters))

@@ -71,11 +71,11 @@ STUDIED = {
          ('benchmark_dino.json', 0.9), None),
         ('+SSGA, all 4 stages (finetune seed 0)', 'dino_ssga4_seed0_all',
          ('benchmark_dino.json', 1.0), None)]),
-    'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py': ('ssga_config', [
+    'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py': ('ssga_config', [
         BASE_ROW,
         ('+SSGA, delta 0.9 (default)', 'ssga4_d0.9', ('benchmark.json', 0.9), None),
         ('+SSGA, all 4 stages', 'ssga4_all', ('benchmark.json', 1.0), None)]),
-    'configs/selsa/selsa_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py': ('selsa_config', [
+    'configs/selsa/selsa_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py': ('selsa_config', [
         BASE_ROW, ('+SELSA', 'selsa4', ('benchmark_selsa4.json', 1.0), None)]),
 }
 # (column, leaderboard subset, key; metafile metric name)

@@ -40,7 +40,7 @@ model = dict(
         # rather than the enlarged current box (the paper's glimpse): an RoI of the kind that
         # head was trained on, which gained on degraded and clean frames on every dataset.
         # The same embeddings taken per stage from the neighbour's feature maps are
-        # ./ssga-rois_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py (the study's RoI
+        # ./ssga-rois_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py (the study's RoI
         # ablations: "matched_rois", "glimpse", "roi_conv").
         local_features='neighbour_embeds',
         roi_source='matched',
@@ -50,14 +50,16 @@ model = dict(
 # The base detector's checkpoint (step 1); tools/run_toy_demo.sh passes it.
 load_from = None
 
-# 300 iterations of 4 key frames (each with 4 references): about 4 minutes on 2 cores.
-max_iters = 300
+# 600 iterations of 4 key frames (each with 4 references), about 8 minutes on 2 cores: at 300
+# the gain on degraded frames moved by up to 5.6 AP50 with the finetune's seed alone on a
+# dataset nobody tuned on, and at 600 it was higher on every study dataset (the study note).
+max_iters = 600
 train_cfg = dict(type='IterBasedTrainLoop', max_iters=max_iters, val_interval=max_iters)
 val_cfg = dict(type='ValLoop')
 test_cfg = dict(type='TestLoop')
 param_scheduler = [
     dict(type='LinearLR', start_factor=0.01, by_epoch=False, begin=0, end=50),
-    dict(type='MultiStepLR', by_epoch=False, milestones=[250], gamma=0.1)
+    dict(type='MultiStepLR', by_epoch=False, milestones=[max_iters - 100], gamma=0.1)
 ]
 optim_wrapper = dict(
     type='OptimWrapper',

@@ -3,7 +3,7 @@
 # base box that overlaps the current box best (the enlarged glimpse where none reaches IoU
 # 0.5). The shipped toy config reads the same embeddings of those boxes, computed once per
 # frame instead of once per stage (`local_features='neighbour_embeds'`).
-_base_ = ['./ssga_faster-rcnn_r18-tiny_fpn_1xb4-300iter_toyvid.py']
+_base_ = ['./ssga_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py']
 
 model = dict(
     ssga_head=dict(
