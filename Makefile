@@ -20,7 +20,7 @@ demo: env
 
 # The ToyVID study, written to work_dirs/toy_study/report.md: the headline (base vs +SSGA)
 # on 3 generated datasets, the paper's ablations, the peers and SSGA on the toy DINO on the
-# first (~3 h on 2 cores); study-quick: the headline on one dataset (~24 min).
+# first (~3 h on 2 cores); study-quick: the headline on one dataset (~23 min).
 study: env
 	$(PYTHON_BIN) tools/toy_vid_study.py
 
