@@ -110,12 +110,12 @@ class TwoStageAdapter(DetectorAdapter):
         # box_embeds' RoIs, once per frame: mmcv's CPU RoIAlign loops value by value, the
         # gather computes the same numbers at a fraction of its time (roi_sampler.py)
         extractor = self._stages[-1][0]
-        self._box_roi_align = None
-        if GatherRoIAlign.unsupported(extractor) is None:
-            self._box_roi_align = GatherRoIAlign(extractor, reembed_sampling_ratio)
-        elif reembed_sampling_ratio is not None:
+        unsupported = GatherRoIAlign.unsupported(extractor)
+        if unsupported and reembed_sampling_ratio is not None:
             raise ValueError(f'reembed_sampling_ratio needs a RoI extractor that '
-                             f'GatherRoIAlign computes: {GatherRoIAlign.unsupported(extractor)}')
+                             f'GatherRoIAlign computes: {unsupported}')
+        self._box_roi_align = (None if unsupported else
+                               GatherRoIAlign(extractor, reembed_sampling_ratio))
         self.embed_dims = head.shared_out_channels
         self.cls_out_channels = head.fc_cls.out_features  # num_classes + 1
         # The paper finetunes the classification heads: every cascade stage's fc_cls.
