@@ -284,7 +284,8 @@ def test_cached_stop_criterion_stops_where_recomputing_it_would(stop_on):
         agreements.append(head.agreement(sim, scores))
         embeds, logits = out['embeds'], out['logits']
     values = sorted(set(agreements[:-1]))  # the last stage's is never checked
-    deltas = ([values[0] - 0.01] + [(a + b) / 2 for a, b in zip(values, values[1:])]
+    # -1.0 and below: under every agreement the criterion can give, so it is not computed
+    deltas = ([-1.5, -1.0, values[0] - 0.01] + [(a + b) / 2 for a, b in zip(values, values[1:])]
               + [values[-1] + 0.01, 1.0])
     for delta in deltas:
         expected = next((i + 1 for i, a in enumerate(agreements[:-1]) if a > delta), 4)

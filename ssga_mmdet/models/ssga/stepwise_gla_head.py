@@ -305,6 +305,8 @@ class StepwiseGLAHead(BaseModule):
                     if delta is None or delta >= 1.0 or last:
                         embeds, logits = new_embeds, new_logits
                         continue
+                    if delta < self.least_agreement:  # every frame stops here: no need to ask
+                        break
                     with record_function(STOP):
                         if i == 0:
                             prev_scores = adapter.scores(logits) if weighted else None
@@ -380,6 +382,13 @@ class StepwiseGLAHead(BaseModule):
             return 1 - (probs - prev_probs).abs().amax(-1)
         cos = F.cosine_similarity(probs, prev_probs, dim=-1)
         return cos * bbox_overlaps(boxes, prev_boxes, is_aligned=True)
+
+    @property
+    def least_agreement(self) -> float:
+        """The lowest agreement ``stop_on`` can give: 0 for 'scores' and 'predictions' (their
+        similarities lie in [0, 1]), -1 for 'embeds' (a cosine); a delta below it stops every
+        frame after the first stage."""
+        return -1.0 if self.stop_on == 'embeds' else 0.0
 
     @staticmethod
     def agreement(similarity: Tensor, scores: Tensor) -> float:
