@@ -169,7 +169,7 @@ def test_dino_rows_come_from_the_studys_detr_part(checkout, tmp_path_factory):
     dino = ('dino_base', 'dino_ssga4_seed0_d0.9', 'dino_ssga4_seed0_all')
     runs = fake_study(study, names=('base', 'ssga4_d0.9', 'ssga4_all') + dino)
     meta = json.loads((study / 'study.json').read_text())
-    meta.update(detr_base_config='configs/toy/dino-3scale_r18-tiny_1xb8-4e_toyvid.py',
+    meta.update(detr_base_config='configs/toy/dino-3scale_r18-tiny_1xb8-8e_toyvid.py',
                 detr_ssga_config=DINO_TOY)
     (study / 'study.json').write_text(json.dumps(meta))
     (study / 'benchmark_dino.json').write_text(json.dumps(dict(
@@ -179,7 +179,7 @@ def test_dino_rows_come_from_the_studys_detr_part(checkout, tmp_path_factory):
     rows = table_rows((checkout / 'configs/ssga/README.md').read_text(), 'toyvid')
     base = rows['DINO alone (frozen in the video model)']
     assert base['AP50'] == f'{100 * runs["dino_base"][("all", "bbox_mAP_50")]:.1f}'
-    assert base['FPS'] == '8.0' and '../toy/dino-3scale_r18-tiny_1xb8-4e_toyvid.py' in base['config']
+    assert base['FPS'] == '8.0' and '../toy/dino-3scale_r18-tiny_1xb8-8e_toyvid.py' in base['config']
     assert base['schedule'] == '-'  # the base is not trained on the video model's schedule
     every = rows['+SSGA, all 4 stages (finetune seed 0)']
     assert every['FPS'] == '6.0' and every['AP50 degraded'] == (

@@ -11,7 +11,7 @@ from mmengine.config import Config
 from mmengine.structures import InstanceData
 
 ROOT = osp.dirname(osp.dirname(osp.abspath(__file__)))
-BASE = osp.join(ROOT, 'configs/toy/dino-3scale_r18-tiny_1xb8-4e_toyvid.py')
+BASE = osp.join(ROOT, 'configs/toy/dino-3scale_r18-tiny_1xb8-8e_toyvid.py')
 FASTER_RCNN = osp.join(ROOT, 'configs/toy/faster-rcnn_r18-tiny_fpn_1xb8-4e_toyvid.py')
 SSGA = osp.join(ROOT, 'configs/ssga/ssga_dino-3scale_r18-tiny_1xb4-300iter_toyvid.py')
 H = W = 64

@@ -419,9 +419,9 @@ def peers_after_ssga(study: 'Study') -> None:
 
 
 # ------------------------------------------------------------ a DETR-family base: DINO
-DETR_BASE_CFG = 'configs/toy/dino-3scale_r18-tiny_1xb8-4e_toyvid.py'
+DETR_BASE_CFG = 'configs/toy/dino-3scale_r18-tiny_1xb8-8e_toyvid.py'
 DETR_SSGA_CFG = 'configs/ssga/ssga_dino-3scale_r18-tiny_1xb4-300iter_toyvid.py'
-# DINO trains about four times as long as the toy Faster R-CNN: one dataset (the first), and
+# DINO trains over twice as long as the toy Faster R-CNN: one dataset (the first), and
 # the spread from SSGA finetuned on it under three training seeds
 DETR_FINETUNE_SEEDS = (0, 1, 2)
 

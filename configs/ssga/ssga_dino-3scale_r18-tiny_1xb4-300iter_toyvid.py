@@ -1,5 +1,5 @@
 # SSGA finetune of the ToyVID DINO base detector (step 2 of the two-step recipe): the toy
-# Faster R-CNN's SSGA recipe (4 stages, 300 iterations, base frozen whole) on DINO's 50 queries,
+# Faster R-CNN's SSGA recipe (4 stages, base frozen whole) on DINO's 50 queries for 300 iterations,
 # sampling RoIs on its three 128-channel levels (strides 8/16/32) through the stage's own grouped
 # conv (a DETR has no box head to embed them with), at a DETR's learning rate (mmdet's DINO
 # trains at 1e-4, the paper finetunes at 2e-4): at the Faster R-CNN recipe's 5e-4 the stages'
@@ -10,7 +10,7 @@ _base_ = ['./ssga-rois_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py']
 
 model = dict(
     # the whole base comes from load_from: its backbone's own start is not read
-    detector=dict(config='{{ fileDirname }}/../toy/dino-3scale_r18-tiny_1xb8-4e_toyvid.py',
+    detector=dict(config='{{ fileDirname }}/../toy/dino-3scale_r18-tiny_1xb8-8e_toyvid.py',
                   backbone=dict(init_cfg=None)),
     adapter=dict(_delete_=True),  # DETR-family objects are its queries: nothing to pick
     ssga_head=dict(
@@ -19,7 +19,7 @@ model = dict(
         roi_extractor=dict(roi_layer=dict(output_size=5, sampling_ratio=1), out_channels=128,
                            featmap_strides=[8, 16, 32])))
 optim_wrapper = dict(optimizer=dict(lr=1e-4))
-# 300 iterations, the schedule its recipe was measured with (the Faster R-CNN's is longer)
+# 300 iterations: the Faster R-CNN's 600 lost this DINO's degraded-frame gain (study note)
 max_iters = 300
 train_cfg = dict(max_iters=max_iters, val_interval=max_iters)
 param_scheduler = [

@@ -81,14 +81,16 @@ model = dict(
             ])),
     test_cfg=dict(max_per_img=50))
 
-# 4 epochs of the default ToyVID (1920 frames, 240 iterations each), the rate cut for the last.
-max_epochs = 4
+# 8 epochs of the default ToyVID (1920 frames, 240 iterations each), the rate cut for the last:
+# DETRs learn slowly, and after 4 this base had half the toy Faster R-CNN's AP50, too weak a
+# base to tell what SSGA adds to a DETR (the study note has both).
+max_epochs = 8
 train_cfg = dict(type='EpochBasedTrainLoop', max_epochs=max_epochs, val_interval=max_epochs)
 val_cfg = dict(type='ValLoop')
 test_cfg = dict(type='TestLoop')
 param_scheduler = [
     dict(type='LinearLR', start_factor=0.01, by_epoch=False, begin=0, end=100),
-    dict(type='MultiStepLR', by_epoch=True, milestones=[3], gamma=0.1)
+    dict(type='MultiStepLR', by_epoch=True, milestones=[max_epochs - 1], gamma=0.1)
 ]
 optim_wrapper = dict(
     type='OptimWrapper',
