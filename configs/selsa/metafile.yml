@@ -23,6 +23,15 @@ Models:
   Metadata:
     Training Data: ToyVID
     Iterations: 600
+  Results:
+  - Task: Video Object Detection
+    Dataset: ToyVID
+    Metrics:
+      box AP: 21.5
+      box AP@0.5: 36.9
+      box AP@0.5 (degraded frames): 23.1
+      box AP@0.5 (clean frames): 42.2
+      VID AP@0.5: 36.8
   Weights: not released
 - Name: selsa_faster-rcnn_r50_fpn_8xb1-7e_imagenetvid
   In Collection: SELSA

@@ -55,6 +55,15 @@ Models:
   Metadata:
     Training Data: ToyVID
     Iterations: 300
+  Results:
+  - Task: Video Object Detection
+    Dataset: ToyVID
+    Metrics:
+      box AP: 19.8
+      box AP@0.5: 25.9
+      box AP@0.5 (degraded frames): 16.3
+      box AP@0.5 (clean frames): 31.5
+      VID AP@0.5: 25.8
   Weights: not released
 - Name: ssga_dino-4scale_r50_8xb1-7e_imagenetvid
   In Collection: SSGA-Net
