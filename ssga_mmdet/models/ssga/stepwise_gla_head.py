@@ -266,6 +266,8 @@ class StepwiseGLAHead(BaseModule):
             raise ValueError(f'{len(neighbours)} neighbours for {self.num_stages} stages')
         if not neighbours:
             return []
+        if delta is not None and delta < self.least_agreement:
+            neighbours = neighbours[:1]  # every frame would stop after the first stage
         valid = frame.state.get('valid')
         padding = None if valid is None else ~valid
         with record_function(HEAD):
@@ -305,8 +307,6 @@ class StepwiseGLAHead(BaseModule):
                     if delta is None or delta >= 1.0 or last:
                         embeds, logits = new_embeds, new_logits
                         continue
-                    if delta < self.least_agreement:  # every frame stops here: no need to ask
-                        break
                     with record_function(STOP):
                         if i == 0:
                             prev_scores = adapter.scores(logits) if weighted else None
@@ -386,8 +386,8 @@ class StepwiseGLAHead(BaseModule):
     @property
     def least_agreement(self) -> float:
         """The lowest agreement ``stop_on`` can give: 0 for 'scores' and 'predictions' (their
-        similarities lie in [0, 1]), -1 for 'embeds' (a cosine); a delta below it stops every
-        frame after the first stage."""
+        similarities lie in [0, 1]), -1 for 'embeds' (a cosine); with a delta below it only
+        the first stage runs, as every frame would stop there."""
         return -1.0 if self.stop_on == 'embeds' else 0.0
 
     @staticmethod
