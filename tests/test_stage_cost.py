@@ -338,3 +338,9 @@ def test_benchmark_breakdown_names_every_part_and_both_bases(capsys):
     for part in tool.PARTS:
         assert f'| {part[1]} | ' in table
     assert '| stage total | ' in table and f'on {device}' in table
+
+    def row_ms(label):  # the all-stages figure of the first table's row
+        line = next(line for line in table.splitlines() if line.startswith(f'| {label} |'))
+        return float(line.split('|')[-3])
+    own = row_ms("SSGA's own work: head + remember")
+    assert abs(own - row_ms('head (stages + stop)') - row_ms('remember (memory entry)')) <= 0.011

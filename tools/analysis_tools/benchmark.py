@@ -289,7 +289,10 @@ def print_breakdown(parts: Dict, base_ms: float, num_stages: int, title: str,
               f' | {sum(values):.2f} | {pct(sum(values))} |')
     head, remember, frame = parts.get(HEAD, 0.0), parts.get(REMEMBER, 0.0), parts[FRAME]
     rest = frame - head - remember
+    # SSGA's own work against the base, free of the run-to-run noise of the base's part,
+    # which the rest repeats (several % on a loaded CPU, more than a stage costs at R-50)
     for label, ms in (('head (stages + stop)', head), ('remember (memory entry)', remember),
+                      ('SSGA\'s own work: head + remember', head + remember),
                       ('rest: base detector, post-processing, memory', rest),
                       ('SSGA frame', frame)):
         print(f'| {label} | ' + ' | ' * len(stages) + f'{ms:.2f} | {pct(ms)} |')
