@@ -4,7 +4,7 @@
 PYTHON_BIN := .venv/bin/python
 PYTEST_ARGS ?=
 
-.PHONY: env test test-all demo study study-quick clean
+.PHONY: env test test-all demo study study-full study-quick clean
 
 env:
 	@bash tools/setup_env.sh
@@ -19,9 +19,13 @@ demo: env
 	bash tools/run_toy_demo.sh
 
 # The ToyVID study, written to work_dirs/toy_study/report.md: the headline (base vs +SSGA)
-# on 3 generated datasets, the paper's ablations, the peers and SSGA on the toy DINO on the
-# first (~3 h on 2 cores); study-quick: the headline on one dataset (~23 min).
+# on 3 generated datasets, the peers and SSGA on the toy DINO on the first (~80 min on 2
+# cores: the sum of its steps' measured times over 2 workers); study-full adds the paper's
+# ablations on the first dataset (~2.5 h); study-quick: the headline on one dataset (~23 min).
 study: env
+	$(PYTHON_BIN) tools/toy_vid_study.py --parts headline peers detr
+
+study-full: env
 	$(PYTHON_BIN) tools/toy_vid_study.py
 
 study-quick: env

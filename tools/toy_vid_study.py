@@ -3,7 +3,8 @@ do the paper's ablations hold at small scale? One command, fixed seeds:
 
     python tools/toy_vid_study.py [--work-dir work_dirs/toy_study] [--data data/toy_vid]
         [--data-seeds 0 1 2] [--parts headline peers ablations detr] [--jobs 2]
-    make study          # every part on dataset 0, the headline on datasets 1 and 2
+    make study          # the headline on datasets 0, 1 and 2; peers and DINO on dataset 0
+    make study-full     # every part (the ablations too) on dataset 0, the headline on 1 and 2
     make study-quick    # dataset 0, the headline only (base, +SSGA all stages / delta 0.9 /
                         # without past frames, the benchmark)
 
