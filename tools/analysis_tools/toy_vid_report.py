@@ -488,7 +488,8 @@ def write_report(study_dir: str) -> str:
     lines, stats = datasets_section(study_dir, meta)
     out += lines + detr_section(runs, study_dir, meta)
     if not osp.exists(osp.join(runs.dir, 'test', 'ssga1_all', 'test.leaderboard.json')):
-        out += ['The ablations (sections 2-6) were not part of this study (`--parts`).', '']
+        out += ['The ablations (sections 2-6) were not part of this study (`--parts`; '
+                '`make study-full` runs them).', '']
         out += peers_section(runs, study_dir) if 'peers' in meta.get('parts', ['peers']) else []
         return _write(study_dir, out)
     spread = stats['gain_degraded'][1]
