@@ -19,7 +19,8 @@ model = dict(
         roi_extractor=dict(roi_layer=dict(output_size=5, sampling_ratio=1), out_channels=128,
                            featmap_strides=[8, 16, 32])))
 optim_wrapper = dict(optimizer=dict(lr=1e-4))
-# 300 iterations: the Faster R-CNN's 600 lost this DINO's degraded-frame gain (study note)
+# 300 iterations: 600 and 1000 measured no better on degraded frames (one finetune seed each,
+# within the seeds' spread: study note), at half or a third of the time
 max_iters = 300
 train_cfg = dict(max_iters=max_iters, val_interval=max_iters)
 param_scheduler = [
