@@ -91,3 +91,62 @@ def test_ssga_on_toy_dino_trains_a_step(refs):
                                                                'loss_iou')})
     assert not any(k.startswith('base.') for k in losses)  # the base is frozen whole
     assert all(p.grad is None for p in model.detector.parameters())
+
+
+def one_to_many_adapter(repeats):
+    cfg = Config.fromfile(SSGA)
+    cfg.model.adapter = dict(stage_gt_repeats=repeats)
+    torch.manual_seed(0)
+    return MODELS.build(cfg.model).adapter
+
+
+def on_the_ground_truths(adapter, copies):
+    """A stage's output for the frame of ``frame_sample``: ``copies`` queries exactly on each
+    ground truth, confident of its class; every other query confident background."""
+    sample = frame_sample(0)
+    gt = sample.gt_instances
+    num_queries, num_classes = 50, adapter.cls_out_channels
+    logits = torch.full((1, num_queries, num_classes), -8.)
+    boxes = torch.tensor([[0.5, 0.5, 0.1, 0.1]]).repeat(1, num_queries, 1)
+    wh = torch.tensor([W, H, W, H], dtype=torch.float)
+    cxcywh = torch.cat([(gt.bboxes[:, :2] + gt.bboxes[:, 2:]) / 2,
+                        gt.bboxes[:, 2:] - gt.bboxes[:, :2]], 1) / wh
+    for g in range(len(gt)):
+        for c in range(copies):
+            q = g * copies + c
+            boxes[0, q] = cxcywh[g]
+            logits[0, q, gt.labels[g]] = 8.
+    return dict(logits=logits, boxes=boxes), sample
+
+
+def test_one_to_many_stage_targets_count_every_copy_on_a_ground_truth():
+    """With the base's one-to-one matching, of three confident queries on one ground truth two
+    are background (a large classification loss); with stage_gt_repeats=3 all three are
+    positives, and it is the lone query per ground truth that now leaves positives unmatched."""
+    one, many = one_to_many_adapter(1), one_to_many_adapter(3)
+    three, sample = on_the_ground_truths(one, 3)
+    single, _ = on_the_ground_truths(one, 1)
+    o2o_three = one.stage_loss(three, None, [sample])['loss_cls']
+    o2m_three = many.stage_loss(three, None, [sample])['loss_cls']
+    o2m_single = many.stage_loss(single, None, [sample])['loss_cls']
+    assert o2m_three < 0.1 * o2o_three
+    assert o2m_three < 0.1 * o2m_single
+    boxes = many.stage_loss(three, None, [sample])
+    assert boxes['loss_bbox'] < 1e-4 and boxes['loss_iou'] < 1e-4
+
+
+def test_one_to_many_detections_go_through_nms_whether_or_not_a_stage_ran():
+    one, many = one_to_many_adapter(1), one_to_many_adapter(3)
+    stage, sample = on_the_ground_truths(one, 3)
+    sample.set_metainfo(dict(scale_factor=(1., 1.)))
+    for adapter, per_gt in ((one, 3), (many, 1)):
+        for deltas in (torch.zeros_like(stage['boxes']), None):
+            result = adapter.predict(stage['logits'], stage['boxes'], deltas, None, [sample])[0]
+            confident = result[result.scores > 0.5]
+            assert len(confident) == 2 * per_gt
+            assert sorted(confident.labels.tolist()) == [1] * per_gt + [3] * per_gt
+
+
+def test_stage_gt_repeats_below_one_is_refused():
+    with pytest.raises(ValueError, match='stage_gt_repeats'):
+        one_to_many_adapter(0)

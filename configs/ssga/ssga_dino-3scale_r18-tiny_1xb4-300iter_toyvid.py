@@ -6,13 +6,19 @@
 # training losses on DINO did not fall, and higher rates lost the base's accuracy.
 # A neighbour query's own decoder state as L_i (`local_features='neighbour_embeds'`, the toy
 # Faster R-CNN's) lost clean-frame AP on DINO where the grouped conv did not.
+# The stages learn from each ground truth matched four times (H-DETR's one-to-many matching,
+# `stage_gt_repeats`): under the base's one-to-one loss a stage saw about two positive
+# objects a frame, where the toy Faster R-CNN's stages see about thirty, and its class
+# probability on degraded frames did not move (study note); the detections then go through
+# NMS, and the study scores the DINO base with that NMS too (`max_stages=0`).
 _base_ = ['./ssga-rois_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py']
 
 model = dict(
     # the whole base comes from load_from: its backbone's own start is not read
     detector=dict(config='{{ fileDirname }}/../toy/dino-3scale_r18-tiny_1xb8-8e_toyvid.py',
                   backbone=dict(init_cfg=None)),
-    adapter=dict(_delete_=True),  # DETR-family objects are its queries: nothing to pick
+    # DETR-family objects are its queries: nothing to pick
+    adapter=dict(_delete_=True, stage_gt_repeats=4),
     ssga_head=dict(
         local_features='roi_conv',
         roi_source='glimpse',  # the Faster R-CNN's matched RoIs are not measured on DINO

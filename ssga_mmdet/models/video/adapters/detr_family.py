@@ -4,6 +4,7 @@ import inspect
 from typing import Dict, List, Optional, Tuple
 
 import torch
+from mmcv.ops import batched_nms
 from mmdet.models.layers import inverse_sigmoid
 from mmdet.structures import DetDataSample
 from mmdet.structures.bbox import bbox_cxcywh_to_xyxy
@@ -18,10 +19,27 @@ class DETRFamilyAdapter(DetectorAdapter):
     """dE_0 are the last decoder layer's hidden states, B_0 its normalised cxcywh boxes;
     stages refine boxes in logit space like Deformable DETR's iterative refinement; stage
     losses use the base head's ``loss_by_feat_single`` (its Hungarian matcher and losses) and
-    results its ``_predict_by_feat_single``. DINO's denoising queries are left out."""
+    results its ``_predict_by_feat_single``. DINO's denoising queries are left out.
 
-    def __init__(self, detector: nn.Module):
+    Args:
+        stage_gt_repeats (int): K, how many times each ground truth enters the stages'
+            Hungarian matching (H-DETR's one-to-many matching): 1 (the paper's, the base's
+            own loss) gives a stage one positive object per ground truth; K > 1 gives it up
+            to K, so the refined classifier is trained on K times as many object-to-class
+            pairs, and no longer learns to silence duplicates: the model's detections then
+            go through NMS (``nms``), as an R-CNN's do, whether or not a stage ran (so
+            ``max_stages=0`` scores the base with the same post-processing).
+        nms (dict): mmcv ``batched_nms`` config of the detections when
+            ``stage_gt_repeats`` > 1 (mmdet's R-CNN test IoU).
+    """
+
+    def __init__(self, detector: nn.Module, stage_gt_repeats: int = 1,
+                 nms: dict = dict(type='nms', iou_threshold=0.5)):
         super().__init__(detector)
+        if stage_gt_repeats < 1:
+            raise ValueError(f'stage_gt_repeats must be >= 1, got {stage_gt_repeats}')
+        self.stage_gt_repeats = stage_gt_repeats
+        self.nms = nms
         head = detector.bbox_head
         self.embed_dims = detector.embed_dims
         self.cls_out_channels = head.cls_out_channels
@@ -77,14 +95,19 @@ class DETRFamilyAdapter(DetectorAdapter):
 
     def stage_loss(self, stage: dict, frame: FrameObjects,
                    data_samples: List[DetDataSample], index: int = 0) -> Dict[str, Tensor]:
+        gts = [InstanceData.cat([s.gt_instances] * self.stage_gt_repeats)
+               if self.stage_gt_repeats > 1 else s.gt_instances for s in data_samples]
         loss_cls, loss_bbox, loss_iou = self.detector.bbox_head.loss_by_feat_single(
-            stage['logits'], stage['boxes'], [s.gt_instances for s in data_samples],
-            [s.metainfo for s in data_samples])
+            stage['logits'], stage['boxes'], gts, [s.metainfo for s in data_samples])
         return dict(loss_cls=loss_cls, loss_bbox=loss_bbox, loss_iou=loss_iou)
 
     def predict(self, logits: Tensor, boxes: Tensor, deltas: Optional[Tensor],
                 frame: FrameObjects, data_samples: List[DetDataSample],
                 rescale: bool = True) -> List[InstanceData]:
         head = self.detector.bbox_head
-        return [head._predict_by_feat_single(logits[b], boxes[b], s.metainfo, rescale)
-                for b, s in enumerate(data_samples)]
+        results = [head._predict_by_feat_single(logits[b], boxes[b], s.metainfo, rescale)
+                   for b, s in enumerate(data_samples)]
+        if self.stage_gt_repeats == 1:
+            return results
+        return [r[batched_nms(r.bboxes, r.scores, r.labels, self.nms)[1]] if len(r) else r
+                for r in results]
