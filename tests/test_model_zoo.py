@@ -166,7 +166,7 @@ def test_update_model_zoo_writes_the_study_figures(checkout, tmp_path_factory):
 
 def test_dino_rows_come_from_the_studys_detr_part(checkout, tmp_path_factory):
     study = tmp_path_factory.mktemp('study')
-    dino = ('dino_base', 'dino_ssga4_seed0_d0.9', 'dino_ssga4_seed0_all')
+    dino = ('dino_base', 'dino_base_nms', 'dino_ssga4_seed0_d0.9', 'dino_ssga4_seed0_all')
     runs = fake_study(study, names=('base', 'ssga4_d0.9', 'ssga4_all') + dino)
     meta = json.loads((study / 'study.json').read_text())
     meta.update(detr_base_config='configs/toy/dino-3scale_r18-tiny_1xb8-8e_toyvid.py',
@@ -181,6 +181,9 @@ def test_dino_rows_come_from_the_studys_detr_part(checkout, tmp_path_factory):
     assert base['AP50'] == f'{100 * runs["dino_base"][("all", "bbox_mAP_50")]:.1f}'
     assert base['FPS'] == '8.0' and '../toy/dino-3scale_r18-tiny_1xb8-8e_toyvid.py' in base['config']
     assert base['schedule'] == '-'  # the base is not trained on the video model's schedule
+    nms = rows["DINO alone, through +SSGA's NMS (seed 0's model, no stage; not timed)"]
+    assert nms['AP50 clean'] == f'{100 * runs["dino_base_nms"][("clean", "bbox_mAP_50")]:.1f}'
+    assert nms['FPS'] == '-' and DINO_TOY.split('/')[-1] in nms['config']
     every = rows['+SSGA, all 4 stages (finetune seed 0)']
     assert every['FPS'] == '6.0' and every['AP50 degraded'] == (
         f'{100 * runs["dino_ssga4_seed0_all"][("degraded", "bbox_mAP_50")]:.1f}')

@@ -292,18 +292,38 @@ def test_detr_part_trains_dino_from_the_base_backbone_then_each_finetune(tmp_pat
     single = next(c for n, c, _ in calls if n == 'test_dino_ssga4_seed1_single')
     assert f'test_evaluator.ann_file={tmp_path}/d/annotations/toy_vid_single.json' in single
     assert study.DETR_SSGA_CFG in single and 'model.ssga_head.test_cfg.delta=1.0' in single
+    nms = next(c for n, c, _ in calls if n == 'test_dino_base_nms')  # the base, SSGA's NMS
+    assert nms[2:4] == [study.DETR_SSGA_CFG, f'{tmp_path}/dino_ssga4_seed0/ckpt.pth']
+    assert 'model.ssga_head.test_cfg.max_stages=0' in nms
     study.detr_job(one)  # everything exists now: nothing runs twice
     assert len(calls) == len(names)
 
 
+def test_detr_datasets_part_runs_dino_on_every_dataset_with_the_first_seed(tmp_path,
+                                                                           monkeypatch):
+    args = study.parse_args(['--parts', 'detr_datasets'])
+    assert args.parts == ('headline', 'detr', 'detr_datasets')
+    trained = []
+    monkeypatch.setattr(study.Study, 'train_config',
+                        lambda self, name, *a: trained.append(name))
+    monkeypatch.setattr(study.Study, 'train', lambda self, variant: None)
+    monkeypatch.setattr(study.Study, 'score', lambda self, run, *a: None)
+    other = study.Study(str(tmp_path), str(tmp_path / 'd'), 1, ['headline', 'detr'],
+                        detr_seeds=study.DETR_FINETUNE_SEEDS[:1])
+    study.detr_job(other)
+    assert trained == ['dino_base', f'dino_ssga4_seed{study.DETR_FINETUNE_SEEDS[0]}']
+
+
 def test_detr_section_per_finetune_seed_with_targets(tmp_path):
     runs = [run for run, _, _, _ in study.detr_runs()]
-    # seed 0: +6 degraded, -1 clean; seed 1: +4, +1; seed 2: +5, +0.5 (the others 30 / 40)
+    # seed 0: +6 degraded, -1 clean; seed 1: +4, +1; seed 2: +5, +0.5 (the others 30 / 40);
+    # the base through SSGA's NMS: 11 / 40.5
     fake_runs(tmp_path, runs,
               {'dino_base': 10.0, 'dino_ssga4_seed0_all': 16.0, 'dino_ssga4_seed1_all': 14.0,
-               'dino_ssga4_seed2_all': 15.0, 'dino_ssga4_seed0_single': 12.0},
+               'dino_ssga4_seed2_all': 15.0, 'dino_ssga4_seed0_single': 12.0,
+               'dino_base_nms': 11.0},
               {'dino_base': 40.0, 'dino_ssga4_seed0_all': 39.0, 'dino_ssga4_seed1_all': 41.0,
-               'dino_ssga4_seed2_all': 40.5}, {}, {})
+               'dino_ssga4_seed2_all': 40.5, 'dino_base_nms': 40.5}, {}, {})
     (tmp_path / 'benchmark_dino.json').write_text(json.dumps(dict(
         device='cpu', base_fps=20.0,
         rows=[bench_row(1.0, 4.0, 1.5), bench_row(0.9, 3.0, 1.4), bench_row(-1.0, 1.0, 1.1)])))
@@ -315,8 +335,31 @@ def test_detr_section_per_finetune_seed_with_targets(tmp_path):
     assert '| +SSGA - base, AP50 degraded: mean >= +5.0 | +5.0 (lowest +4.0) | yes |' in text
     assert '| +SSGA - base, AP50 clean: mean >= -0.5 | +0.2 (lowest -1.0) | yes |' in text
     assert '4 stages 1.50x, delta 0.9 1.40x, 1 stage 1.10x' in text
+    assert ('AP50 all / degraded / clean 40.0 / 11.0 / 40.5; +SSGA (all stages) over it: '
+            'degraded +4.0, clean -0.3 (mean)') in text
     assert report.detr_section(report.Runs(str(tmp_path)), str(tmp_path),
                                dict(parts=['headline'])) == []
     (tmp_path / 'test' / 'dino_base' / 'test.leaderboard.json').unlink()
     missing = '\n'.join(report.detr_section(report.Runs(str(tmp_path)), str(tmp_path), meta))
     assert 'Not in this study directory: runs dino_base.' in missing
+
+
+def test_detr_datasets_section_one_row_per_dataset_with_targets(tmp_path):
+    runs = [run for run, _, _, _ in study.detr_runs(study.DETR_FINETUNE_SEEDS[:1])]
+    # dataset 0: +7 degraded, +1 clean over the base; dataset 1: +4, -1 (the others 30 / 40)
+    fake_runs(tmp_path, runs, {'dino_base': 10.0, 'dino_ssga4_seed0_all': 17.0,
+                               'dino_base_nms': 12.0}, {'dino_ssga4_seed0_all': 41.0}, {}, {})
+    fake_runs(tmp_path / 'data_seed1', runs, {'dino_base': 20.0, 'dino_ssga4_seed0_all': 24.0},
+              {'dino_ssga4_seed0_all': 39.0}, {}, {})
+    meta = dict(detr_datasets=['0', '1'], detr_finetune_seeds=[0, 1, 2],
+                datasets={'0': '.', '1': 'data_seed1'})
+    text = '\n'.join(report.detr_datasets_section(str(tmp_path), meta))
+    assert '| 0 | 10.0 | 17.0 | +7.0 | +1.0 |' in text and '| 1 | 20.0 | 24.0 | +4.0 | -1.0 |' in text
+    assert '| mean | 15.0 | 20.5 | +5.5 | +0.0 |' in text
+    assert '| +SSGA - base, AP50 degraded: mean >= +5.0 | +5.5 (lowest +4.0) | yes |' in text
+    assert '| +SSGA - base, AP50 clean: mean >= -0.5 | +0.0 (lowest -1.0) | yes |' in text
+    assert 'dataset 0 +5.0 / +1.0, dataset 1 -6.0 / -1.0' in text
+    assert report.detr_datasets_section(str(tmp_path), dict(meta, detr_datasets=['0'])) == []
+    (tmp_path / 'data_seed1' / 'test' / 'dino_base_nms' / 'test.leaderboard.json').unlink()
+    missing = '\n'.join(report.detr_datasets_section(str(tmp_path), meta))
+    assert 'dataset 1: runs dino_base_nms.' in missing

@@ -2,9 +2,10 @@
 do the paper's ablations hold at small scale? One command, fixed seeds:
 
     python tools/toy_vid_study.py [--work-dir work_dirs/toy_study] [--data data/toy_vid]
-        [--data-seeds 0 1 2] [--parts headline peers ablations detr] [--jobs 2]
+        [--data-seeds 0 1 2] [--parts headline peers ablations detr detr_datasets] [--jobs 2]
     make study          # the headline on datasets 0, 1 and 2; peers and DINO on dataset 0
-    make study-full     # every part (the ablations too) on dataset 0, the headline on 1 and 2
+    make study-full     # every part (the ablations too) on dataset 0, the headline and
+                        # DINO on 1 and 2
     make study-quick    # dataset 0, the headline only (base, +SSGA all stages / delta 0.9 /
                         # without past frames, the benchmark)
 
@@ -29,7 +30,10 @@ base run on the first dataset only, and the report says so. For each dataset the
    box rescoring, and times each side by side with its base;
 7. (first dataset, part ``detr``) a DETR-family base: trains the toy DINO from the Faster
    R-CNN base's backbone, finetunes SSGA on it (base frozen) under ``DETR_FINETUNE_SEEDS``,
-   scores the headline rows of each and times SSGA side by side with DINO;
+   scores the headline rows of each (and the DINO base through the same NMS as SSGA's
+   detections: the seed-0 model with no stage) and times SSGA side by side with DINO;
+   with part ``detr_datasets``, the same on every other dataset with the first finetune
+   seed only;
 8. writes ``<work-dir>/report.md`` with its tables and PNG plots (datasets after the first
    one live in ``<work-dir>/data_seed<s>/``).
 
@@ -116,7 +120,7 @@ DELTAS = (0.9, 0.8, 0.7, 0.5)
 TEST_CFG = 'model.ssga_head.test_cfg'  # the one home of delta, max_stages, stop_on
 
 
-PARTS = ('headline', 'peers', 'ablations', 'detr')
+PARTS = ('headline', 'peers', 'ablations', 'detr', 'detr_datasets')
 # the headline rows, scored on every dataset: the base, +SSGA with every stage, at the
 # default delta, and without any past frame
 HEADLINE = (('base', 'base', [], 'val'), ('ssga4_all', 'ssga4', [f'{TEST_CFG}.delta=1.0'], 'val'),
@@ -149,7 +153,7 @@ class Study:
     """One dataset's runs: ToyVID of ``data_seed`` in ``data``, outputs in ``out``."""
 
     def __init__(self, out: str, data: str, data_seed: int, parts=PARTS, base_threads=1,
-                 variant_threads=1):
+                 variant_threads=1, detr_seeds=None):
         self.out = osp.abspath(out)
         self.base_threads = base_threads  # a base alone in the pool may use every worker's core
         # so may the finetune of a study that trains one model only (the headline on one
@@ -158,6 +162,7 @@ class Study:
         self.data = osp.abspath(data)
         self.data_seed = data_seed
         self.parts = tuple(parts)
+        self.detr_seeds = tuple(detr_seeds or DETR_FINETUNE_SEEDS)  # SSGA-on-DINO finetunes
         self.py = sys.executable
         os.makedirs(self.out, exist_ok=True)
         self.log = open(osp.join(self.out, 'study.log'), 'a')
@@ -298,13 +303,16 @@ def main(args) -> None:
     # every variant waits for its dataset's base: with fewer datasets than workers the
     # bases would train one thread each beside idle cores
     base_threads = max(1, args.jobs // len(args.data_seeds))
+    detr_everywhere = 'detr_datasets' in args.parts
     trainings = (len({run[1] for run in evaluations(args.parts)} - {'base'})
-                 * len(args.data_seeds) + ('peers' in args.parts) + ('detr' in args.parts))
+                 * len(args.data_seeds) + ('peers' in args.parts) + ('detr' in args.parts)
+                 + detr_everywhere * len(others))
     variant_threads = max(1, args.jobs // trainings)
     studies = [Study(args.work_dir, args.data, first, args.parts, base_threads,
                      variant_threads)] + [
         Study(osp.join(args.work_dir, f'data_seed{seed}'), f'{args.data}_seed{seed}', seed,
-              ['headline'], base_threads, variant_threads) for seed in others]
+              ['headline'] + ['detr'] * detr_everywhere, base_threads, variant_threads,
+              detr_seeds=DETR_FINETUNE_SEEDS[:1]) for seed in others]
     for study in studies:
         study.prepare_data()
     with ThreadPoolExecutor(args.jobs) as pool:
@@ -324,6 +332,8 @@ def main(args) -> None:
                        base_config=BASE_CFG, selsa_config=SELSA_CFG,
                        detr_base_config=DETR_BASE_CFG, detr_ssga_config=DETR_SSGA_CFG,
                        detr_finetune_seeds=list(DETR_FINETUNE_SEEDS), parts=list(args.parts),
+                       detr_datasets=[str(st.data_seed) for st in studies
+                                      if 'detr' in st.parts],
                        data_seeds=list(args.data_seeds),
                        datasets={str(st.data_seed): osp.relpath(st.out, main_study.out)
                                  for st in studies},
@@ -427,10 +437,14 @@ DETR_SSGA_CFG = 'configs/ssga/ssga_dino-3scale_r18-tiny_1xb4-300iter_toyvid.py'
 DETR_FINETUNE_SEEDS = (0, 1, 2)
 
 
-def detr_runs() -> list:
-    """(run name, trained model, test cfg-options, val json) of the DETR part's scorings."""
-    runs = [('dino_base', 'dino_base', [], 'val')]
-    for seed in DETR_FINETUNE_SEEDS:
+def detr_runs(seeds=DETR_FINETUNE_SEEDS) -> list:
+    """(run name, trained model, test cfg-options, val json) of the DETR part's scorings.
+    ``dino_base_nms``: the first SSGA model with no stage, i.e. the DINO base through the
+    NMS its one-to-many stages need, the like-for-like base."""
+    runs = [('dino_base', 'dino_base', [], 'val'),
+            ('dino_base_nms', f'dino_ssga4_seed{seeds[0]}', [f'{TEST_CFG}.max_stages=0'],
+             'val')]
+    for seed in seeds:
         model = f'dino_ssga4_seed{seed}'
         runs += [(f'{model}_all', model, [f'{TEST_CFG}.delta=1.0'], 'val'),
                  (f'{model}_d0.9', model, [f'{TEST_CFG}.delta=0.9'], 'val'),
@@ -440,14 +454,15 @@ def detr_runs() -> list:
 
 def detr_job(study: 'Study') -> None:
     """DINO on the backbone of the dataset's Faster R-CNN base, then SSGA on the frozen DINO
-    once per finetune seed, each scored as the headline scores the Faster R-CNN."""
+    once per finetune seed (``study.detr_seeds``), each scored as the headline scores the
+    Faster R-CNN."""
     study.train('base')
     study.train_config('dino_base', DETR_BASE_CFG, [
         f'model.backbone.init_cfg.checkpoint={study.checkpoint("base")}'], study.base_threads)
-    for seed in DETR_FINETUNE_SEEDS:
+    for seed in study.detr_seeds:
         study.train_config(f'dino_ssga4_seed{seed}', DETR_SSGA_CFG, [
             f'randomness.seed={seed}', f'load_from={study.checkpoint("dino_base")}'], 1)
-    for run, model, options, val in detr_runs():
+    for run, model, options, val in detr_runs(study.detr_seeds):
         cfg = DETR_BASE_CFG if model == 'dino_base' else DETR_SSGA_CFG
         study.score(run, cfg, model, options, val, 1)
 
@@ -473,14 +488,17 @@ def parse_args(argv=None):
     parser.add_argument('--data-seeds', type=int, nargs='+', default=[0, 1, 2],
                         help='ToyVID seeds: every part on the first, the headline on all')
     parser.add_argument('--parts', nargs='+', choices=PARTS, default=list(PARTS),
-                        help='what runs on the first dataset (the headline always does)')
+                        help='what runs on the first dataset (the headline always does; '
+                        'detr_datasets: DINO on every dataset)')
     parser.add_argument('--jobs', type=int, default=2, help='runs at a time (1 thread each)')
     args = parser.parse_args(argv)
     if args.jobs < 1:
         parser.error('--jobs must be >= 1')
     if len(set(args.data_seeds)) != len(args.data_seeds):
         parser.error(f'--data-seeds repeats a seed: {args.data_seeds}')
-    args.parts = tuple(p for p in PARTS if p in args.parts or p == 'headline')
+    # DINO on every dataset is DINO on the first one too
+    args.parts = tuple(p for p in PARTS if p in args.parts or p == 'headline'
+                       or (p == 'detr' and 'detr_datasets' in args.parts))
     return args
 
 

@@ -229,10 +229,7 @@ def detr_section(runs: Runs, study_dir: str, meta: dict) -> list:
         return []
     title = '## SSGA on a DETR-family base: DINO'
     models = {str(seed): f'dino_ssga4_seed{seed}' for seed in seeds}
-    needed = ['dino_base'] + [f'{m}_{k}' for m in models.values()
-                              for k in ('all', 'd0.9', 'single')]
-    missing = [r for r in needed
-               if not osp.exists(osp.join(runs.dir, 'test', r, 'test.leaderboard.json'))]
+    missing = missing_detr_runs(runs, models.values())
     if missing:
         return [title, '', f'Not in this study directory: runs {", ".join(missing)}.', '']
     numbers = {seed: headline(runs, 'dino_base', model) for seed, model in models.items()}
@@ -258,12 +255,76 @@ def detr_section(runs: Runs, study_dir: str, meta: dict) -> list:
            f'{" / ".join(f"{v:.1f}" for v in base)}.', '',
            table(['finetune seed'] + [c for c, _, _ in HEADLINE_COLUMNS], rows), '',
            table(['target', 'measured', 'met'], [(t, m, 'yes' if ok else 'NO')
-                                                  for t, m, ok in checks]), '']
+                                                  for t, m, ok in checks]), '',
+           nms_base_line(runs, models.values()), '']
     if latency[1.0] is not None:
         out += [f'Latency over the DINO base, side by side in one run (`benchmark_dino.json`, '
                 f'seed-{next(iter(models))} model): 4 stages {latency[1.0]:.2f}x, delta 0.9 '
                 f'{latency[0.9]:.2f}x, 1 stage {latency[-1.0]:.2f}x.', '']
     return out
+
+
+def missing_detr_runs(runs: Runs, models) -> list:
+    needed = ['dino_base', 'dino_base_nms'] + [f'{m}_{k}' for m in models
+                                               for k in ('all', 'd0.9', 'single')]
+    return [r for r in needed
+            if not osp.exists(osp.join(runs.dir, 'test', r, 'test.leaderboard.json'))]
+
+
+def nms_base_line(runs: Runs, models) -> str:
+    """SSGA's DETR-family detections go through NMS (its stages learn one-to-many): the
+    DINO base through the same NMS, and the mean gain over it, beside the plain base's."""
+    nms = {s: runs.metric('dino_base_nms', 'bbox_mAP_50', s) for s in SUBSETS}
+    gain = {s: mean_std([runs.metric(f'{m}_all', 'bbox_mAP_50', s) - nms[s]
+                         for m in models])[0] for s in ('degraded', 'clean')}
+    return (f'Like for like: the DINO base through the same NMS as +SSGA\'s detections (the '
+            f'first model with no stage, `max_stages=0`) has AP50 all / degraded / clean '
+            f'{" / ".join(f"{nms[s]:.1f}" for s in SUBSETS)}; +SSGA (all stages) over it: '
+            f'degraded {gain["degraded"]:+.1f}, clean {gain["clean"]:+.1f} (mean).')
+
+
+def detr_datasets_section(study_dir: str, meta: dict) -> list:
+    """Section "DINO on every generated dataset" (part ``detr_datasets``): each dataset's own
+    DINO base and SSGA finetune (training seed 0), with the spread over datasets."""
+    seeds = meta.get('detr_datasets') or []
+    if len(seeds) < 2:
+        return []
+    title = '## SSGA on DINO on every generated dataset'
+    dirs = dataset_dirs(study_dir, meta)
+    model = f'dino_ssga4_seed{meta["detr_finetune_seeds"][0]}'
+    missing = {seed: missing_detr_runs(Runs(dirs[seed]), [model]) for seed in seeds}
+    if any(missing.values()):
+        return [title, '', 'Not in this study directory: ' + '; '.join(
+            f'dataset {seed}: runs {", ".join(m)}' for seed, m in missing.items() if m) + '.',
+            '']
+    numbers = {seed: headline(Runs(dirs[seed]), 'dino_base', model) for seed in seeds}
+    rows, stats = headline_table(numbers)
+    nms = {seed: {s: headline_gain(Runs(dirs[seed]), 'dino_base_nms', model, s)
+                  for s in ('degraded', 'clean')} for seed in seeds}
+
+    def each(key):
+        return min(n[key] for n in numbers.values())
+    checks = [
+        (f'+SSGA - base, AP50 degraded: mean >= +{MIN_DEGRADED_GAIN}',
+         f'{stats["gain_degraded"][0]:+.1f} (lowest {each("gain_degraded"):+.1f})',
+         stats['gain_degraded'][0] >= MIN_DEGRADED_GAIN),
+        (f'+SSGA - base, AP50 clean: mean >= -{MAX_CLEAN_LOSS}',
+         f'{stats["gain_clean"][0]:+.1f} (lowest {each("gain_clean"):+.1f})',
+         stats['gain_clean'][0] >= -MAX_CLEAN_LOSS)]
+    return [title, '',
+            f'Each dataset\'s own DINO base (from its own Faster R-CNN base\'s backbone) and '
+            f'SSGA finetune `{model}`, scored as above.', '',
+            table(['data seed'] + [c for c, _, _ in HEADLINE_COLUMNS], rows), '',
+            table(['target', 'measured', 'met'], [(t, m, 'yes' if ok else 'NO')
+                                                  for t, m, ok in checks]), '',
+            'Over the DINO base through the same NMS, AP50 degraded / clean: ' + ', '.join(
+                f'dataset {seed} {g["degraded"]:+.1f} / {g["clean"]:+.1f}'
+                for seed, g in nms.items()) + '.', '']
+
+
+def headline_gain(runs: Runs, base: str, model: str, subset: str) -> float:
+    return (runs.metric(f'{model}_all', 'bbox_mAP_50', subset)
+            - runs.metric(base, 'bbox_mAP_50', subset))
 
 
 def plot_bars(path: str, groups: Dict[str, list], labels: list, ylabel: str, title: str):
@@ -486,7 +547,7 @@ def write_report(study_dir: str) -> str:
         out += speed_section(bench)
 
     lines, stats = datasets_section(study_dir, meta)
-    out += lines + detr_section(runs, study_dir, meta)
+    out += lines + detr_section(runs, study_dir, meta) + detr_datasets_section(study_dir, meta)
     if not osp.exists(osp.join(runs.dir, 'test', 'ssga1_all', 'test.leaderboard.json')):
         out += ['The ablations (sections 2-6) were not part of this study (`--parts`; '
                 '`make study-full` runs them).', '']

@@ -59,14 +59,17 @@ COLLECTIONS = {  # config folder -> its Collection (metafile)
 }
 # ToyVID configs that tools/toy_vid_study.py scores unchanged: config -> (its key in
 # study.json, or None where the study does not record it; [(row, study run, (benchmark json,
-# delta: None = the base detector's FPS), the study.json key of the config the row links, or
-# None for the config itself)]). The first row that is not the base is the metafile's result.
+# delta: None = the base detector's FPS) or None where not timed, the study.json key of the
+# config the row links, or None for the config itself)]). The first row of the config itself
+# (None) is the metafile's result.
 BASE_ROW = ('base detector alone (frozen in the video model)', 'base', ('benchmark.json', None),
             'base_config')
 STUDIED = {
     'configs/ssga/ssga_dino-3scale_r18-tiny_1xb4-300iter_toyvid.py': ('detr_ssga_config', [
         ('DINO alone (frozen in the video model)', 'dino_base', ('benchmark_dino.json', None),
          'detr_base_config'),
+        ("DINO alone, through +SSGA's NMS (seed 0's model, no stage; not timed)",
+         'dino_base_nms', None, 'detr_ssga_config'),
         ('+SSGA, delta 0.9 (default; finetune seed 0)', 'dino_ssga4_seed0_d0.9',
          ('benchmark_dino.json', 0.9), None),
         ('+SSGA, all 4 stages (finetune seed 0)', 'dino_ssga4_seed0_all',
@@ -190,7 +193,7 @@ def toyvid_table(models: list, folder: str, study: Study) -> str:
             config = study.meta[config_key] if config_key else model['config']
             rows.append([label, '-' if config_key else model['schedule']] +
                         [cell(v) for v in study.metrics(run)] +
-                        [cell(study.stages(run), 2), cell(study.fps(*timing)),
+                        [cell(study.stages(run), 2), cell(study.fps(*timing) if timing else None),
                          link(config, folder)])
     if not rows:
         return 'No ToyVID config in this folder yet.'
