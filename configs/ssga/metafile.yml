@@ -59,11 +59,11 @@ Models:
   - Task: Video Object Detection
     Dataset: ToyVID
     Metrics:
-      box AP: 19.8
-      box AP@0.5: 25.9
-      box AP@0.5 (degraded frames): 16.3
-      box AP@0.5 (clean frames): 31.5
-      VID AP@0.5: 25.8
+      box AP: 20.8
+      box AP@0.5: 28.7
+      box AP@0.5 (degraded frames): 19.1
+      box AP@0.5 (clean frames): 33.5
+      VID AP@0.5: 28.8
   Weights: not released
 - Name: ssga_dino-4scale_r50_8xb1-7e_imagenetvid
   In Collection: SSGA-Net
