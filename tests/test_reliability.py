@@ -340,7 +340,10 @@ def train_killed_and_resumed(tmp_path, *options):
     procs = [start(whole), start(killed)]
     try:
         deadline = time.time() + 300
-        while not (killed / 'last_checkpoint').exists():  # written once iter_4.pth is saved
+        # written once iter_4.pth is saved; killed between its open and its write it would
+        # name no checkpoint (mmengine's, not what this test is about): wait for the name
+        last = killed / 'last_checkpoint'
+        while not (last.exists() and last.read_text().strip()):
             assert procs[1].poll() is None and time.time() < deadline, 'no checkpoint written'
             time.sleep(0.05)
         os.killpg(procs[1].pid, signal.SIGKILL)
