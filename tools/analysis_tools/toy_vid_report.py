@@ -237,16 +237,7 @@ def detr_section(runs: Runs, study_dir: str, meta: dict) -> list:
     base = [runs.metric('dino_base', 'bbox_mAP_50', s) for s in SUBSETS]
     latency = {delta: latency_ratio(study_dir, 'benchmark_dino.json', delta)
                for delta in (1.0, 0.9, -1.0)}
-
-    def lowest(key):
-        return min(n[key] for n in numbers.values())
-    checks = [
-        (f'+SSGA - base, AP50 degraded: mean >= +{MIN_DEGRADED_GAIN}',
-         f'{stats["gain_degraded"][0]:+.1f} (lowest {lowest("gain_degraded"):+.1f})',
-         stats['gain_degraded'][0] >= MIN_DEGRADED_GAIN),
-        (f'+SSGA - base, AP50 clean: mean >= -{MAX_CLEAN_LOSS}',
-         f'{stats["gain_clean"][0]:+.1f} (lowest {lowest("gain_clean"):+.1f})',
-         stats['gain_clean'][0] >= -MAX_CLEAN_LOSS)]
+    checks = detr_checks(numbers, stats)
     out = [title, '',
            f'`{meta["detr_base_config"]}` (trained from the dataset-0 Faster R-CNN base\'s '
            f'backbone), frozen, with SSGA finetuned on it (`{meta["detr_ssga_config"]}`) under '
@@ -262,6 +253,19 @@ def detr_section(runs: Runs, study_dir: str, meta: dict) -> list:
                 f'seed-{next(iter(models))} model): 4 stages {latency[1.0]:.2f}x, delta 0.9 '
                 f'{latency[0.9]:.2f}x, 1 stage {latency[-1.0]:.2f}x.', '']
     return out
+
+
+def detr_checks(numbers: Dict[str, dict], stats: dict) -> list:
+    """The DETR-family target, on the mean of the rows (seeds or datasets)."""
+    def lowest(key):
+        return min(n[key] for n in numbers.values())
+    return [
+        (f'+SSGA - base, AP50 degraded: mean >= +{MIN_DEGRADED_GAIN}',
+         f'{stats["gain_degraded"][0]:+.1f} (lowest {lowest("gain_degraded"):+.1f})',
+         stats['gain_degraded'][0] >= MIN_DEGRADED_GAIN),
+        (f'+SSGA - base, AP50 clean: mean >= -{MAX_CLEAN_LOSS}',
+         f'{stats["gain_clean"][0]:+.1f} (lowest {lowest("gain_clean"):+.1f})',
+         stats['gain_clean'][0] >= -MAX_CLEAN_LOSS)]
 
 
 def missing_detr_runs(runs: Runs, models) -> list:
@@ -301,16 +305,7 @@ def detr_datasets_section(study_dir: str, meta: dict) -> list:
     rows, stats = headline_table(numbers)
     nms = {seed: {s: headline_gain(Runs(dirs[seed]), 'dino_base_nms', model, s)
                   for s in ('degraded', 'clean')} for seed in seeds}
-
-    def each(key):
-        return min(n[key] for n in numbers.values())
-    checks = [
-        (f'+SSGA - base, AP50 degraded: mean >= +{MIN_DEGRADED_GAIN}',
-         f'{stats["gain_degraded"][0]:+.1f} (lowest {each("gain_degraded"):+.1f})',
-         stats['gain_degraded'][0] >= MIN_DEGRADED_GAIN),
-        (f'+SSGA - base, AP50 clean: mean >= -{MAX_CLEAN_LOSS}',
-         f'{stats["gain_clean"][0]:+.1f} (lowest {each("gain_clean"):+.1f})',
-         stats['gain_clean'][0] >= -MAX_CLEAN_LOSS)]
+    checks = detr_checks(numbers, stats)
     return [title, '',
             f'Each dataset\'s own DINO base (from its own Faster R-CNN base\'s backbone) and '
             f'SSGA finetune `{model}`, scored as above.', '',
