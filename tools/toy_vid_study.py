@@ -316,7 +316,10 @@ def main(args) -> None:
     for study in studies:
         study.prepare_data()
     with ThreadPoolExecutor(args.jobs) as pool:
-        futures = [pool.submit(job) for study in studies for job in study.jobs()]
+        # every dataset's base first: each chain starts by waiting for its own base, and a
+        # worker held by a chain that waits leaves its core idle
+        futures = [pool.submit(study.train, 'base') for study in studies]
+        futures += [pool.submit(job) for study in studies for job in study.jobs()]
         for future in futures:
             future.result()
     main_study = studies[0]
