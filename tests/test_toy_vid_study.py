@@ -177,10 +177,12 @@ def test_quick_study_report_has_the_headline_and_says_what_did_not_run(tmp_path)
     assert 'sections 2-6) were not part of this study' in text and '## 2.' not in text
 
 
-def test_study_plan_trains_each_base_once_before_its_variants(tmp_path, monkeypatch):
+@pytest.mark.parametrize('jobs', ['1', '2'])
+def test_study_plan_trains_each_base_once_before_its_variants(tmp_path, monkeypatch, jobs):
     """The orchestration with the tools replaced by a recorder that writes what each step
     leaves behind: every dataset is generated with its own seed, its base trained once and
-    before the SSGA finetune that loads it, the headline scored on every dataset and the
+    before the SSGA finetune that loads it (every base submitted before any chain, which
+    would hold a worker waiting for its base), the headline scored on every dataset and the
     ablations only on the first."""
     calls, used_threads = [], {}
 
@@ -207,8 +209,11 @@ def test_study_plan_trains_each_base_once_before_its_variants(tmp_path, monkeypa
 
     monkeypatch.setattr(study.Study, 'run', fake_run)
     args = study.parse_args(['--work-dir', str(tmp_path / 'w'), '--data', str(tmp_path / 'd'),
-                             '--data-seeds', '3', '4', '--parts', 'headline'])
+                             '--data-seeds', '3', '4', '--parts', 'headline', '--jobs', jobs])
     study.main(args)
+    trainings = [(s, n) for s, n, _ in calls if n.startswith('train_')]
+    if jobs == '1':  # one worker runs the jobs in the order they were submitted
+        assert trainings[:2] == [(3, 'train_base'), (4, 'train_base')]  # no chain waits
     seeds = {(s, c[c.index('--seed') + 1], c[2]) for s, n, c in calls if n == 'make_toy_vid'}
     assert seeds == {(3, '3', str(tmp_path / 'd')), (4, '4', str(tmp_path / 'd_seed4'))}
     for seed in (3, 4):
@@ -221,7 +226,8 @@ def test_study_plan_trains_each_base_once_before_its_variants(tmp_path, monkeypa
     assert f'load_from={tmp_path}/w/data_seed4/base/ckpt.pth' in ssga
     meta = json.loads((tmp_path / 'w' / 'study.json').read_text())
     assert meta['datasets'] == {'3': '.', '4': 'data_seed4'} and meta['parts'] == ['headline']
-    assert used_threads['train_base'] == 1  # two bases train at once, one per worker
+    assert used_threads['train_base'] == 1  # two bases train at once, one per worker (or
+    # one worker for both)
 
 
 def test_a_single_dataset_trains_its_base_on_every_worker_core(tmp_path, monkeypatch):
