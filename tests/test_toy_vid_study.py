@@ -369,3 +369,20 @@ def test_detr_datasets_section_one_row_per_dataset_with_targets(tmp_path):
     (tmp_path / 'data_seed1' / 'test' / 'dino_base_nms' / 'test.leaderboard.json').unlink()
     missing = '\n'.join(report.detr_datasets_section(str(tmp_path), meta))
     assert 'dataset 1: runs dino_base_nms.' in missing
+
+
+def test_a_step_counts_as_reused_only_if_its_output_predates_the_invocation(tmp_path):
+    """The report says "reusing N earlier steps": a base the same invocation trained, asked
+    for again by the next chain, is not one of them; a checkpoint found on disk is."""
+    import os
+    import time
+    earlier = tmp_path / 'ssga4'
+    earlier.mkdir()
+    (earlier / 'last_checkpoint').write_text('x.pth')
+    os.utime(earlier / 'last_checkpoint', (time.time() - 60, time.time() - 60))
+    one = study.Study(str(tmp_path), str(tmp_path / 'd'), 0, ['headline'])
+    (tmp_path / 'base').mkdir()
+    (tmp_path / 'base' / 'last_checkpoint').write_text('y.pth')  # trained by this invocation
+    one.train_config('base', 'cfg.py', [], 1)
+    one.train_config('ssga4', 'cfg.py', [], 1)
+    assert one.skipped == ['train_ssga4']

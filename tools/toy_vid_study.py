@@ -168,6 +168,7 @@ class Study:
         self.log = open(osp.join(self.out, 'study.log'), 'a')
         self.timings = {}
         self.skipped = []  # steps whose output existed: then the wall time is not the study's
+        self.started = time.time()  # a step this invocation ran is not reused when asked again
         self.base_lock = threading.Lock()  # one training of the base, whoever asks first
 
     # ------------------------------------------------------------ running the tools
@@ -182,6 +183,10 @@ class Study:
             raise RuntimeError(f'{name} failed (exit {proc.returncode}); see '
                                f'{osp.join(self.out, name + ".stdout")}')
         self.say(f'done  {name} in {self.timings[name]:.0f} s')
+
+    def reused(self, step: str, output: str) -> None:
+        if osp.getmtime(output) < self.started:
+            self.skipped.append(step)
 
     def say(self, text: str) -> None:
         line = f'[{time.strftime("%H:%M:%S")}] {text}'
@@ -229,7 +234,7 @@ class Study:
         """``tools/train.py cfg`` into ``<out>/<name>`` on this dataset (no validation),
         unless that directory already holds a checkpoint."""
         if self.checkpoint(name):
-            self.skipped.append(f'train_{name}')
+            self.reused(f'train_{name}', osp.join(self.out, name, 'last_checkpoint'))
             return
         no_val = ['val_cfg=None', 'val_dataloader=None', 'val_evaluator=None']
         self.run(f'train_{name}', [self.py, 'tools/train.py', cfg, '--work-dir',
@@ -242,7 +247,7 @@ class Study:
         into ``<out>/test/<run>``, unless its leaderboard exists."""
         work = osp.join(self.out, 'test', run)
         if osp.exists(osp.join(work, 'test.leaderboard.json')):
-            self.skipped.append(f'test_{run}')
+            self.reused(f'test_{run}', osp.join(work, 'test.leaderboard.json'))
             return
         self.run(f'test_{run}', [self.py, 'tools/test.py', cfg, self.checkpoint(model),
                                  '--work-dir', work, '--cfg-options', *self.data_options(val),
