@@ -59,11 +59,11 @@ Models:
   - Task: Video Object Detection
     Dataset: ToyVID
     Metrics:
-      box AP: 20.8
-      box AP@0.5: 28.7
-      box AP@0.5 (degraded frames): 19.1
-      box AP@0.5 (clean frames): 33.5
-      VID AP@0.5: 28.8
+      box AP: 17.6
+      box AP@0.5: 24.8
+      box AP@0.5 (degraded frames): 17.4
+      box AP@0.5 (clean frames): 29.8
+      VID AP@0.5: 25.2
   Weights: not released
 - Name: ssga_dino-4scale_r50_8xb1-7e_imagenetvid
   In Collection: SSGA-Net
@@ -82,11 +82,11 @@ Models:
   - Task: Video Object Detection
     Dataset: ToyVID
     Metrics:
-      box AP: 30.1
-      box AP@0.5: 47.1
-      box AP@0.5 (degraded frames): 36.0
-      box AP@0.5 (clean frames): 52.0
-      VID AP@0.5: 47.7
+      box AP: 23.9
+      box AP@0.5: 37.7
+      box AP@0.5 (degraded frames): 32.3
+      box AP@0.5 (clean frames): 40.9
+      VID AP@0.5: 37.8
   Weights: not released
 - Name: ssga_faster-rcnn_r50_fpn_8xb1-7e_imagenetvid
   In Collection: SSGA-Net
