@@ -279,14 +279,15 @@ def test_dist_test_metrics_equal_single_process(tmp_path):
     opts = ['--cfg-options', *data_options(root)]
 
     def results(work_dir):
-        """The metrics (``vid/*``: the timing keys differ), the stages used and the
-        per-frame predictions of a run."""
+        """The metrics (VIDMetric's leaderboard json, every subset and protocol, written by
+        rank 0 alone: the log's ``<stamp>.json`` was once found written by both ranks at
+        once), the stages used and the per-frame predictions of a run."""
         stamp = sorted(p.name for p in work_dir.iterdir() if p.is_dir())[-1]
-        metrics = json.loads((work_dir / stamp / f'{stamp}.json').read_text())
+        metrics = json.loads((work_dir / f'{stamp}.leaderboard.json').read_text())
         stages = json.loads((work_dir / 'stages_used_test.json').read_text())
         with open(work_dir / 'frames.pkl', 'rb') as f:
             frames = pickle.load(f)
-        return {k: v for k, v in metrics.items() if k.startswith('vid/')}, stages, frames
+        return {k: metrics[k] for k in ('subsets', 'protocols', 'num_images')}, stages, frames
 
     single_dir, dist_dir = tmp_path / 'single', tmp_path / 'dist'
     run('tools/test.py', SSGA_CFG, ckpt, '--work-dir', single_dir,
@@ -300,7 +301,8 @@ def test_dist_test_metrics_equal_single_process(tmp_path):
     assert proc.returncode == 0, (proc.stdout + proc.stderr)[-4000:]
     (single, single_stages, single_frames), (dist, dist_stages, dist_frames) = (
         results(single_dir), results(dist_dir))
-    assert len(single) > 30 and dist == single
+    assert single['num_images'] == 10 and 'bbox_mAP_50' in single['subsets']['all']
+    assert dist == single
     assert sum(len(f['pred_instances']['bboxes']) for f in single_frames) > 0
     assert dist_stages == single_stages and len(single_stages['per_frame']) == 10
     assert [(f['video_id'], f['frame_id']) for f in dist_frames] == [
