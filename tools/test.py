@@ -176,7 +176,9 @@ def main(argv=None):
 
 
 if __name__ == '__main__':
+    finished = False
     try:
         main()
+        finished = True
     finally:
-        close_distributed()
+        close_distributed(finished)

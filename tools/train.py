@@ -106,11 +106,16 @@ def setup_cpu_distributed(cfg: Config) -> None:
               f'rank {dist.get_rank()} of {dist.get_world_size()}', logger='current')
 
 
-def close_distributed() -> None:
+def close_distributed(finished: bool = True) -> None:
     """Leave the process group before the process exits: a gloo run that exits with it open
     can abort while its threads are torn down ("terminate called without an active
-    exception"), after its work is done."""
+    exception"), after its work is done. A rank that finished waits for the others first:
+    rank 0 writes the results after the last collective, and a test run aborted that way
+    once though the group was destroyed, most likely the other rank closing its connections
+    under it; a rank that failed does not wait (the others may never arrive)."""
     if torch.distributed.is_available() and torch.distributed.is_initialized():
+        if finished:
+            torch.distributed.barrier()
         torch.distributed.destroy_process_group()
 
 
@@ -159,7 +164,9 @@ def main(argv=None):
 
 
 if __name__ == '__main__':
+    finished = False
     try:
         main()
+        finished = True
     finally:
-        close_distributed()
+        close_distributed(finished)
