@@ -279,8 +279,8 @@ def nms_base_line(runs: Runs, models) -> str:
     """SSGA's DETR-family detections go through NMS (its stages learn one-to-many): the
     DINO base through the same NMS, and the mean gain over it, beside the plain base's."""
     nms = {s: runs.metric('dino_base_nms', 'bbox_mAP_50', s) for s in SUBSETS}
-    gain = {s: mean_std([runs.metric(f'{m}_all', 'bbox_mAP_50', s) - nms[s]
-                         for m in models])[0] for s in ('degraded', 'clean')}
+    gain = {s: mean_std([headline_gain(runs, 'dino_base_nms', m, s) for m in models])[0]
+            for s in ('degraded', 'clean')}
     return (f'Like for like: the DINO base through the same NMS as +SSGA\'s detections (the '
             f'first model with no stage, `max_stages=0`) has AP50 all / degraded / clean '
             f'{" / ".join(f"{nms[s]:.1f}" for s in SUBSETS)}; +SSGA (all stages) over it: '
