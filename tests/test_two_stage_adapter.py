@@ -248,9 +248,41 @@ def test_box_embeds_sample_the_boxes_at_the_reembedding_sampling_ratio():
         assert not torch.allclose(got, own, atol=1e-3)
 
 
+def test_proposal_memory_keeps_the_proposals_and_their_base_embeddings():
+    """adapter memory_boxes='proposals': a frame leaves its N proposals and dE_0, the
+    embeddings the base head computed from them (no second box-head pass); a later box
+    reads the dE_0 of the neighbour proposal it overlaps best, the vector the box head gives
+    that proposal as an RoI. Re-embedding options are refused with it."""
+    model = build('faster_rcnn', num_stages=1, match_iou_thr=0.6,
+                  adapter=dict(memory_boxes='proposals'), **NEIGHBOUR_EMBEDS)
+    adapter, head = model.adapter, model.ssga_head
+    feats, nb_feats, frame, neighbour = two_frames(adapter)
+    with torch.no_grad():
+        kept = head.remember(nb_feats, neighbour, adapter)
+        proposals = neighbour.state['rois'][0]
+        assert not torch.equal(proposals, neighbour.boxes_xyxy[0])  # B_0 is regressed
+        assert torch.equal(kept.boxes_xyxy[0], proposals)
+        assert torch.equal(kept.embeds, neighbour.embeds)
+        local = head.matched_embeds(frame.boxes_xyxy, kept, frame.embeds)
+        best_iou, best = bbox_overlaps(frame.boxes_xyxy[0], proposals).max(1)
+        matched = best_iou >= 0.6
+        assert matched.any() and not matched.all()
+        rois = torch.cat([proposals.new_zeros(len(proposals), 1), proposals[best]], 1)
+        embedded = adapter.embed_rois(adapter.roi_features(nb_feats, rois))
+    torch.testing.assert_close(local[matched], embedded[matched], atol=1e-5, rtol=1e-5)
+    assert torch.equal(local[~matched], frame.embeds[0][~matched])
+    with pytest.raises(ValueError, match='memory_boxes'):
+        build('faster_rcnn', adapter=dict(memory_boxes='final'), **NEIGHBOUR_EMBEDS)
+    with pytest.raises(ValueError, match='reembed_sampling_ratio'):
+        build('faster_rcnn', adapter=dict(memory_boxes='proposals', reembed_sampling_ratio=2),
+              **NEIGHBOUR_EMBEDS)
+
+
+@pytest.mark.parametrize('memory_boxes', ['regressed', 'proposals'])
 @pytest.mark.parametrize('memory_objects', [None, 5])
-def test_neighbour_embeds_train_and_predict_online(memory_objects):
-    model = build('faster_rcnn', memory_objects=memory_objects, **NEIGHBOUR_EMBEDS)
+def test_neighbour_embeds_train_and_predict_online(memory_objects, memory_boxes):
+    model = build('faster_rcnn', memory_objects=memory_objects,
+                  adapter=dict(memory_boxes=memory_boxes), **NEIGHBOUR_EMBEDS)
     model.train()
     tracks = [train_sample(5, [3, 4]), train_sample(7, [7, 6])]
     losses = model.loss(torch.randn(2, 3, 3, H, W), tracks)

@@ -79,7 +79,8 @@ class StepwiseGLAHead(BaseModule):
             that head reads (its channels and output size). With 'neighbour_embeds' L_i is
             the base's embedding of the neighbour's own box B_0 that overlaps the current
             box best (``adapter.box_embeds``: a DETR query's decoder state, R-CNN's box head
-            on that box), computed once, when the neighbour was the current frame; where no
+            on that box, or the proposal and its dE_0 with the two-stage adapter's
+            ``memory_boxes='proposals'``), computed once, when the neighbour was the current frame; where no
             box reaches ``match_iou_thr``, the current object's own dE_0 (as a frame with no
             past is its own reference). The matched RoIs of 'base_head', embedded once per
             frame instead of once per stage; the memory keeps a frame's N boxes and
@@ -214,7 +215,8 @@ class StepwiseGLAHead(BaseModule):
         (the references) and in the test memory alike: only what they read. The sampled
         feature levels (B, C, h, w) of ``feats``, for RoI-reading local features; and of its
         base objects ``frame`` (None when they are not read: glimpses), for 'matched' RoIs
-        its boxes B_0 (B, M, 4), for 'neighbour_embeds' also their embeddings (B, M, D)
+        its boxes B_0 (B, M, 4) (``adapter.memory_boxes_xyxy``: a two-stage adapter may keep
+        the proposals instead), for 'neighbour_embeds' also their embeddings (B, M, D)
         (``adapter.box_embeds``). At test with
         ``roi_align='gather'`` the levels are stored channel-last in one buffer (same
         shapes and values, see ``one_pixel_table``), the table every later stage samples
@@ -233,7 +235,7 @@ class StepwiseGLAHead(BaseModule):
             keep = None  # (B, K) the best-scoring objects, or all of them
             if self.memory_objects is not None and self.memory_objects < frame.scores.shape[1]:
                 keep = frame.scores.detach().topk(self.memory_objects, dim=1).indices
-            boxes = frame.boxes_xyxy.detach()
+            boxes = adapter.memory_boxes_xyxy(frame).detach()
             boxes = boxes if keep is None else take_rows(boxes, keep)
             if self.local_features != NEIGHBOUR_EMBEDS:
                 return NeighbourFrame(feats, boxes, frame_id=frame_id)

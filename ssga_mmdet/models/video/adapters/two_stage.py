@@ -42,6 +42,7 @@ from ..roi_sampler import GatherRoIAlign
 from .base import DetectorAdapter
 
 STAGE_TARGETS = ('rois', 'stage_input')
+MEMORY_BOXES = ('regressed', 'proposals')
 
 
 class TwoStageAdapter(DetectorAdapter):
@@ -75,14 +76,31 @@ class TwoStageAdapter(DetectorAdapter):
             ``box_embeds`` embeds a frame's B_0 for the memory (``GatherRoIAlign``'s). None:
             as the base's RoI extractor, whose mmdet default 0 takes ceil(bin size) per axis
             and pads every box's bins to the largest box's count; 2 reads a fixed 2 x 2, an
-            approximation of the same embedding (the study note measures it).
+            approximation of the same embedding (the study note measures it). Only with
+            ``memory_boxes='regressed'``, which alone re-embeds.
+        memory_boxes (str): which of a frame's boxes the memory keeps for the later frames'
+            matching, and whose embeddings ``local_features='neighbour_embeds'`` reads.
+            'regressed': B_0, the boxes the frame reports, embedded anew by the box head
+            (``box_embeds``), a second box-head pass per frame on ``num_objects`` RoIs, as
+            costly as the base's own. 'proposals': the RoIs the box head classified, with
+            dE_0, the embeddings it computed from them anyway: no extra pass, and the
+            current boxes are matched against the neighbour's proposals instead of its
+            regressed boxes (a changed model: judged on the study).
     """
 
     def __init__(self, detector: nn.Module, num_objects: int = 300,
                  stage_targets: str = 'stage_input',
                  stage_iou_thrs: Optional[Sequence[float]] = None,
-                 reembed_sampling_ratio: Optional[int] = None):
+                 reembed_sampling_ratio: Optional[int] = None,
+                 memory_boxes: str = 'regressed'):
         super().__init__(detector)
+        if memory_boxes not in MEMORY_BOXES:
+            raise ValueError(f'memory_boxes must be one of {MEMORY_BOXES}, got {memory_boxes!r}')
+        if memory_boxes != 'regressed' and reembed_sampling_ratio is not None:
+            raise ValueError(f'reembed_sampling_ratio={reembed_sampling_ratio} samples the '
+                             f'boxes memory_boxes=\'regressed\' re-embeds; '
+                             f'memory_boxes={memory_boxes!r} embeds nothing anew')
+        self.memory_boxes = memory_boxes
         if stage_targets not in STAGE_TARGETS:
             raise ValueError(f'stage_targets must be one of {STAGE_TARGETS}, '
                              f'got {stage_targets!r}')
@@ -249,10 +267,19 @@ class TwoStageAdapter(DetectorAdapter):
             roi_feats = roi_head.shared_head(roi_feats)
         return shared_fc_features(self.head, roi_feats)
 
+    def memory_boxes_xyxy(self, frame: FrameObjects) -> Tensor:
+        """(B, N, 4) B_0, or the proposals with ``memory_boxes='proposals'``."""
+        if self.memory_boxes == 'proposals':
+            return frame.state['rois']
+        return frame.boxes_xyxy
+
     def box_embeds(self, frame: FrameObjects, keep: Optional[Tensor] = None) -> Tensor:
         """dE_0 describes the head's input RoI (the proposal), not the B_0 regressed from it:
-        B_0 embedded by the same box head (``embed_rois``), one RoI pass per frame, of the
-        ``keep`` (B, K) objects only when given."""
+        with ``memory_boxes='regressed'``, B_0 embedded by the same box head
+        (``embed_rois``), one RoI pass per frame, of the ``keep`` (B, K) objects only when
+        given; with 'proposals', dE_0 of the proposals the memory keeps."""
+        if self.memory_boxes == 'proposals':
+            return super().box_embeds(frame, keep)
         boxes = frame.boxes_xyxy.detach()
         if keep is not None:
             boxes = take_rows(boxes, keep)
