@@ -16,7 +16,7 @@ from mmdet.structures.bbox import bbox_overlaps
 
 import ssga_mmdet  # noqa: F401
 from ssga_mmdet.models.ssga.global_local_stage import (GlobalLocalStage, RoIProjection,
-                                                       cross_attention)
+                                                       cross_attention, profiled)
 from ssga_mmdet.models.video.roi_sampler import GatherRoIAlign, one_pixel_table, pixel_table
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -342,5 +342,19 @@ def test_benchmark_breakdown_names_every_part_and_both_bases(capsys):
     def row_ms(label):  # the all-stages figure of the first table's row
         line = next(line for line in table.splitlines() if line.startswith(f'| {label} |'))
         return float(line.split('|')[-3])
+    # the head labels its parts only while a profiler records: they must reach the trace
+    assert row_ms('stage total') > 0 and row_ms('remember (memory entry)') > 0
     own = row_ms("SSGA's own work: head + remember")
     assert abs(own - row_ms('head (stages + stop)') - row_ms('remember (memory entry)')) <= 0.011
+
+
+def test_parts_are_labelled_only_while_a_profiler_records():
+    """``profiled``: a record_function in a torch.profiler trace, nothing outside one (an
+    unrecorded record_function still costs an op dispatch per part and frame)."""
+    with profiled('ssga/test_part') as outside:
+        torch.ones(3).sum()
+    assert outside is None  # contextlib.nullcontext, no record_function entered
+    with torch.profiler.profile() as prof:
+        with profiled('ssga/test_part'):
+            torch.ones(3).sum()
+    assert 'ssga/test_part' in {event.key for event in prof.key_averages()}

@@ -61,7 +61,7 @@ from ssga_mmdet.apis import OnlineVideoDetector  # also lets mmengine checkpoint
 from ssga_mmdet.models.ssga import global_local_stage as part_labels
 from ssga_mmdet.models.ssga import stepwise_gla_head as stage_labels
 
-# The parts StepwiseGLAHead and GlobalLocalStage label with torch.profiler.record_function,
+# The parts StepwiseGLAHead and GlobalLocalStage label for torch.profiler (record_function),
 # in the order a stage runs them, with the names the breakdown prints.
 PARTS = ((stage_labels.ROI_EXTRACTION, 'RoI extraction'),
          (stage_labels.NEIGHBOUR_MATCH, 'neighbour match'),

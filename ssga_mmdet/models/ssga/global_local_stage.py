@@ -16,6 +16,7 @@ classifier is the base detector's last classifier plus a zero-initialised per-st
 so an untrained stage returns the base prediction unchanged (whenever the base weights are
 loaded): training starts from the base detector's accuracy instead of from noise.
 """
+import contextlib
 from typing import Optional
 
 import torch
@@ -29,6 +30,16 @@ LOCAL, GLOBAL, ATTENTION, SIGMA, HEADS = (
     'ssga/local_projection', 'ssga/global_projection', 'ssga/attention', 'ssga/combine_sigma',
     'ssga/cls_reg')
 NEIGHBOUR_EMBEDS = 'neighbour_embeds'
+
+
+def profiled(label: str):
+    """``record_function(label)`` while a torch profiler records, a no-op otherwise: entering
+    a record_function dispatches an op whether or not anything records it, which costs about
+    as much as one of a small stage's matmuls, some 30 times per frame."""
+    if torch.autograd._profiler_enabled():
+        return record_function(label)
+    return contextlib.nullcontext()
+
 LOCAL_FEATURES = ('roi_conv', 'base_head', NEIGHBOUR_EMBEDS)
 
 
@@ -151,11 +162,11 @@ class GlobalLocalStage(nn.Module):
         Returns dE_i (B, N, D), class logits (B, N, cls_out_channels), box deltas (B, N, 4).
         """
         b, n, _ = embeds.shape
-        with record_function(LOCAL):
+        with profiled(LOCAL):
             local = self.local_proj(roi_feats).view(b, n, -1)  # L_i (B, N, H)
-        with record_function(GLOBAL):
+        with profiled(GLOBAL):
             glob = self.global_proj(embeds)  # G_i (B, N, H)
-        with record_function(ATTENTION):
+        with profiled(ATTENTION):
             if padding is not None:
                 if not padding.any():
                     padding = None
@@ -163,13 +174,13 @@ class GlobalLocalStage(nn.Module):
                     padding = padding & ~padding.all(1, keepdim=True)
             attended = cross_attention(self.cross_attn, local, glob, padding)
             attended = self.attn_norm(local + attended)  # M(L_i, G_i), (B, N, H)
-        with record_function(SIGMA):
+        with profiled(SIGMA):
             if self.sigma_in_hidden:
                 x = embeds + self.combine(attended + self.ffn(attended))
             else:
                 x = embeds + self.combine(attended)  # G: residual combine with dE_{i-1}
                 x = x + self.ffn(x)  # sigma
-        with record_function(HEADS):
+        with profiled(HEADS):
             # base_classifier(x) + self.cls(x) as one product (the same sum, one matmul less)
             logits = F.linear(x, base_classifier.weight + self.cls.weight,
                               base_classifier.bias + self.cls.bias)

@@ -21,10 +21,9 @@ from mmdet.registry import MODELS
 from mmdet.structures.bbox import bbox_overlaps
 from mmengine.model import BaseModule
 from torch import Tensor, nn
-from torch.profiler import record_function
 
 from ..video.frame_objects import FrameObjects, NeighbourFrame, take_rows
-from .global_local_stage import NEIGHBOUR_EMBEDS, GlobalLocalStage
+from .global_local_stage import NEIGHBOUR_EMBEDS, GlobalLocalStage, profiled
 from ..video.roi_sampler import GatherRoIAlign, one_pixel_table
 
 ROI_SOURCES = ('glimpse', 'matched')
@@ -222,7 +221,7 @@ class StepwiseGLAHead(BaseModule):
         shapes and values, see ``one_pixel_table``), the table every later stage samples
         from, so the conversion happens once per frame instead of once per stage (training
         batches regroup their references per sample, which copies them anyway)."""
-        with record_function(REMEMBER):
+        with profiled(REMEMBER):
             feats = tuple(f.detach() for f in feats[:self.num_levels])
             if feats and self.gather_roi_align is not None and not self.training:
                 feats = one_pixel_table(feats)
@@ -272,7 +271,7 @@ class StepwiseGLAHead(BaseModule):
             neighbours = neighbours[:1]  # every frame would stop after the first stage
         valid = frame.state.get('valid')
         padding = None if valid is None else ~valid
-        with record_function(HEAD):
+        with profiled(HEAD):
             img_wh = image_wh(frame)
             embeds, boxes, logits = frame.embeds, frame.boxes, frame.logits
             base_embeds = embeds.detach()  # dE_0: an unmatched object's own reference
@@ -284,12 +283,12 @@ class StepwiseGLAHead(BaseModule):
                 if len(neighbour.feats) < self.num_levels:
                     raise ValueError(f'neighbour has {len(neighbour.feats)} feature levels, '
                                      f'the roi_extractor samples {self.num_levels}')
-                with record_function(f'{STAGE}{i + 1}'):
+                with profiled(f'{STAGE}{i + 1}'):
                     if self.local_features == NEIGHBOUR_EMBEDS:
-                        with record_function(NEIGHBOUR_MATCH):
+                        with profiled(NEIGHBOUR_MATCH):
                             local = self.matched_embeds(boxes_xyxy, neighbour, base_embeds)
                     else:
-                        with record_function(ROI_EXTRACTION):
+                        with profiled(ROI_EXTRACTION):
                             rois = self.neighbour_rois(i, boxes_xyxy, neighbour, img_wh)
                             local = self.extract_rois(neighbour.feats, rois)
                             if self.local_features == 'base_head':
@@ -297,7 +296,7 @@ class StepwiseGLAHead(BaseModule):
                                     local = adapter.embed_rois(local)
                     new_embeds, new_logits, deltas = self.stages[i](
                         embeds, local, adapter.base_classifier, padding)
-                    with record_function(BOX_CONVERSION):
+                    with profiled(BOX_CONVERSION):
                         # as Deformable DETR's refinement: no gradient across stages
                         prev_boxes, prev_xyxy = boxes.detach(), boxes_xyxy
                         boxes = adapter.refine(prev_boxes, deltas, self.alpha, frame)
@@ -309,7 +308,7 @@ class StepwiseGLAHead(BaseModule):
                     if delta is None or delta >= 1.0 or last:
                         embeds, logits = new_embeds, new_logits
                         continue
-                    with record_function(STOP):
+                    with profiled(STOP):
                         if i == 0:
                             prev_scores = adapter.scores(logits) if weighted else None
                             if self.stop_on != 'embeds':
