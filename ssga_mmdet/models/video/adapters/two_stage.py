@@ -85,7 +85,9 @@ class TwoStageAdapter(DetectorAdapter):
             costly as the base's own. 'proposals': the RoIs the box head classified, with
             dE_0, the embeddings it computed from them anyway: no extra pass, and the
             current boxes are matched against the neighbour's proposals instead of its
-            regressed boxes (a changed model: judged on the study).
+            regressed boxes. A cost knob, not a free one: finetuned this way on each ToyVID
+            study dataset, +SSGA lost degraded-frame accuracy against 'regressed' (the
+            study note has the figures), so the configs keep 'regressed'.
     """
 
     def __init__(self, detector: nn.Module, num_objects: int = 300,
