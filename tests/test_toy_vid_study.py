@@ -373,7 +373,7 @@ def test_detr_datasets_section_one_row_per_dataset_with_targets(tmp_path):
 
 def test_a_step_counts_as_reused_only_if_its_output_predates_the_invocation(tmp_path):
     """The report says "reusing N earlier steps": a base the same invocation trained, asked
-    for again by the next chain, is not one of them; a checkpoint found on disk is."""
+    for again by the next chain, is not one of them; a checkpoint found on disk is, once."""
     import os
     import time
     earlier = tmp_path / 'ssga4'
@@ -385,4 +385,5 @@ def test_a_step_counts_as_reused_only_if_its_output_predates_the_invocation(tmp_
     (tmp_path / 'base' / 'last_checkpoint').write_text('y.pth')  # trained by this invocation
     one.train_config('base', 'cfg.py', [], 1)
     one.train_config('ssga4', 'cfg.py', [], 1)
+    one.train_config('ssga4', 'cfg.py', [], 1)  # asked for again: still one reused step
     assert one.skipped == ['train_ssga4']

@@ -185,7 +185,8 @@ class Study:
         self.say(f'done  {name} in {self.timings[name]:.0f} s')
 
     def reused(self, step: str, output: str) -> None:
-        if osp.getmtime(output) < self.started:
+        # once per step: every chain of a dataset asks for its base again
+        if osp.getmtime(output) < self.started and step not in self.skipped:
             self.skipped.append(step)
 
     def say(self, text: str) -> None:
@@ -335,7 +336,8 @@ def main(args) -> None:
         device = json.load(f)['device']  # what the models ran on (GPU or CPU)
     with open(osp.join(main_study.out, 'study.json'), 'w') as f:
         json.dump(dict(device=f'{device}; {os.cpu_count()} CPU cores', minutes=minutes,
-                       skipped_steps=[s for st in studies for s in st.skipped],
+                       skipped_steps=[s if st is main_study else f'data_seed{st.data_seed}/{s}'
+                                      for st in studies for s in st.skipped],
                        command=' '.join(['python'] + sys.argv), ssga_config=SSGA_CFG,
                        base_config=BASE_CFG, selsa_config=SELSA_CFG,
                        detr_base_config=DETR_BASE_CFG, detr_ssga_config=DETR_SSGA_CFG,
