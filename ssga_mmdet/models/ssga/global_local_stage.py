@@ -30,6 +30,7 @@ LOCAL, GLOBAL, ATTENTION, SIGMA, HEADS = (
     'ssga/local_projection', 'ssga/global_projection', 'ssga/attention', 'ssga/combine_sigma',
     'ssga/cls_reg')
 NEIGHBOUR_EMBEDS = 'neighbour_embeds'
+LOCAL_FEATURES = ('roi_conv', 'base_head', NEIGHBOUR_EMBEDS)
 
 
 def profiled(label: str):
@@ -39,8 +40,6 @@ def profiled(label: str):
     if torch.autograd._profiler_enabled():
         return record_function(label)
     return contextlib.nullcontext()
-
-LOCAL_FEATURES = ('roi_conv', 'base_head', NEIGHBOUR_EMBEDS)
 
 
 class RoIProjection(nn.Conv2d):

@@ -79,11 +79,11 @@ class StepwiseGLAHead(BaseModule):
             the base's embedding of the neighbour's own box B_0 that overlaps the current
             box best (``adapter.box_embeds``: a DETR query's decoder state, R-CNN's box head
             on that box, or the proposal and its dE_0 with the two-stage adapter's
-            ``memory_boxes='proposals'``), computed once, when the neighbour was the current frame; where no
-            box reaches ``match_iou_thr``, the current object's own dE_0 (as a frame with no
-            past is its own reference). The matched RoIs of 'base_head', embedded once per
-            frame instead of once per stage; the memory keeps a frame's N boxes and
-            embeddings instead of its feature maps. It needs ``roi_source='matched'`` (and
+            ``memory_boxes='proposals'``), computed once, when the neighbour was the
+            current frame; where no box reaches ``match_iou_thr``, the current object's own
+            dE_0 (as a frame with no past is its own reference). The matched RoIs of
+            'base_head', embedded once per frame instead of once per stage; the memory keeps
+            a frame's N boxes and embeddings instead of its feature maps. It needs ``roi_source='matched'`` (and
             ignores ``glimpse_scales``).
         memory_objects (int, optional): how many of a frame's objects ``remember`` keeps for
             the later frames' matching (boxes, and with 'neighbour_embeds' their embeddings):
