@@ -22,7 +22,7 @@ demo: env
 # on 3 generated datasets, the peers and SSGA on the toy DINO on the first (63.8 min on 2
 # cores, measured from scratch); study-full adds the paper's
 # ablations on the first dataset (59 min more, measured) and DINO on the other two (~30 min
-# more); study-quick: the headline on one dataset (~23 min).
+# more); study-quick: the headline on one dataset (19.6 min from scratch, 2 threads).
 study: env
 	$(PYTHON_BIN) tools/toy_vid_study.py --parts headline peers detr
 

@@ -228,6 +228,9 @@ def test_study_plan_trains_each_base_once_before_its_variants(tmp_path, monkeypa
     assert meta['datasets'] == {'3': '.', '4': 'data_seed4'} and meta['parts'] == ['headline']
     assert used_threads['train_base'] == 1  # two bases train at once, one per worker (or
     # one worker for both)
+    finetune = used_threads['train_ssga4']
+    assert meta['training_threads'] == {'base': 1, 'ssga4': finetune, 'data_seed4/base': 1,
+                                        'data_seed4/ssga4': finetune}
 
 
 def test_a_single_dataset_trains_its_base_on_every_worker_core(tmp_path, monkeypatch):
@@ -387,3 +390,29 @@ def test_a_step_counts_as_reused_only_if_its_output_predates_the_invocation(tmp_
     one.train_config('ssga4', 'cfg.py', [], 1)
     one.train_config('ssga4', 'cfg.py', [], 1)  # asked for again: still one reused step
     assert one.skipped == ['train_ssga4']
+
+
+def test_a_reused_training_keeps_the_thread_count_it_ran_with(tmp_path, monkeypatch):
+    """A training's thread count decides its float-level order, so the report names each
+    training's count: one reused from an earlier invocation keeps the count it ran with, not
+    the one this invocation would have used."""
+    def fake_run(self, name, cmd, threads):
+        work = Path(cmd[cmd.index('--work-dir') + 1])
+        work.mkdir(parents=True, exist_ok=True)
+        (work / 'last_checkpoint').write_text(str(work / 'ckpt.pth'))
+
+    monkeypatch.setattr(study.Study, 'run', fake_run)
+    study.Study(str(tmp_path), str(tmp_path / 'd'), 0, ['headline']).train_config(
+        'base', 'cfg.py', [], 2)
+    again = study.Study(str(tmp_path), str(tmp_path / 'd'), 0, ['headline'])
+    again.train_config('base', 'cfg.py', [], 1)  # reused
+    again.train_config('ssga4', 'cfg.py', [], 1)
+    assert again.training_threads == {'base': 2, 'ssga4': 1}
+    assert again.asked_trainings == ['base', 'ssga4']
+    mixed = report.training_threads(
+        dict(training_threads={'base': 2, 'ssga4': 1, 'data_seed1/base': None}))
+    assert mixed.startswith(' Torch threads per training: base 2, ssga4 1, '
+                            'data_seed1/base unknown (')
+    assert report.training_threads(dict(training_threads={'base': 1, 'ssga4': 1})).startswith(
+        ' Every training ran with 1 torch thread (')
+    assert report.training_threads({}) == ''

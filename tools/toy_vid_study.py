@@ -39,7 +39,11 @@ base run on the first dataset only, and the report says so. For each dataset the
 
 Every step is a subprocess of the project's own tools, exactly as a user runs them, and is
 skipped when its output exists (delete the work dir to start over). Training and scoring run
-``--jobs`` at a time with one torch thread each; the benchmark runs alone afterwards.
+``--jobs`` at a time, one torch thread each unless fewer runs than workers can go at once (a
+base alone, the one finetune of the headline on one dataset); the benchmark runs alone
+afterwards. A training's float-level order, and with it the trained model, changes with its
+thread count, so each dataset's ``training_threads.json`` keeps the count every training ran
+with, and the report names them.
 """
 import argparse
 import contextlib
@@ -58,6 +62,7 @@ BASE_CFG = 'configs/toy/faster-rcnn_r18-tiny_fpn_1xb8-4e_toyvid.py'
 # and gradients, its training about 1.6x faster on the CPU); it is scored and timed as its
 # config says, with mmcv's RoIAlign.
 BASE_TRAIN_OPTIONS = ['model.roi_head.bbox_roi_extractor.type=GatherRoIExtractor']
+TRAINING_THREADS = 'training_threads.json'  # per dataset: training name -> torch threads
 SSGA_CFG = 'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py'
 # the same model reading its local features as RoIs of the neighbour's feature maps
 ROIS_CFG = 'configs/ssga/ssga-rois_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py'
@@ -170,6 +175,12 @@ class Study:
         self.skipped = []  # steps whose output existed: then the wall time is not the study's
         self.started = time.time()  # a step this invocation ran is not reused when asked again
         self.base_lock = threading.Lock()  # one training of the base, whoever asks first
+        # across invocations: a reused training keeps the thread count it ran with
+        self.threads_path = osp.join(self.out, TRAINING_THREADS)
+        self.training_threads = (json.load(open(self.threads_path))
+                                 if osp.exists(self.threads_path) else {})
+        self.asked_trainings = []  # trained or reused by this invocation
+        self.record_lock = threading.Lock()
 
     # ------------------------------------------------------------ running the tools
     def run(self, name: str, cmd: list, threads: int) -> None:
@@ -234,6 +245,9 @@ class Study:
     def train_config(self, name: str, cfg: str, options: list, threads: int) -> None:
         """``tools/train.py cfg`` into ``<out>/<name>`` on this dataset (no validation),
         unless that directory already holds a checkpoint."""
+        with self.record_lock:
+            if name not in self.asked_trainings:
+                self.asked_trainings.append(name)
         if self.checkpoint(name):
             self.reused(f'train_{name}', osp.join(self.out, name, 'last_checkpoint'))
             return
@@ -241,6 +255,10 @@ class Study:
         self.run(f'train_{name}', [self.py, 'tools/train.py', cfg, '--work-dir',
                                    osp.join(self.out, name), '--cfg-options',
                                    *self.data_options(), *no_val, *options], threads)
+        with self.record_lock:
+            self.training_threads[name] = threads
+            with open(self.threads_path, 'w') as f:
+                json.dump(self.training_threads, f, indent=1)
 
     def score(self, run: str, cfg: str, model: str, options: list, val: str,
               threads: int) -> None:
@@ -338,6 +356,11 @@ def main(args) -> None:
         json.dump(dict(device=f'{device}; {os.cpu_count()} CPU cores', minutes=minutes,
                        skipped_steps=[s if st is main_study else f'data_seed{st.data_seed}/{s}'
                                       for st in studies for s in st.skipped],
+                       # None: trained before the study recorded thread counts
+                       training_threads={
+                           n if st is main_study else f'data_seed{st.data_seed}/{n}':
+                           st.training_threads.get(n) for st in studies
+                           for n in st.asked_trainings},
                        command=' '.join(['python'] + sys.argv), ssga_config=SSGA_CFG,
                        base_config=BASE_CFG, selsa_config=SELSA_CFG,
                        detr_base_config=DETR_BASE_CFG, detr_ssga_config=DETR_SSGA_CFG,

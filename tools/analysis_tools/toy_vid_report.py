@@ -495,6 +495,24 @@ def ssga_vs_selsa(ap50: dict, latency: dict) -> list:
     return lines
 
 
+def training_threads(meta: dict) -> str:
+    """The torch thread counts the study's trainings ran with, as a sentence ('' when the
+    study did not record them): the same seed at another count is another training."""
+    threads = meta.get('training_threads')
+    if not threads:
+        return ''
+    counts = set(threads.values())
+    if len(counts) == 1 and None not in counts:
+        n = counts.pop()
+        said = f'Every training ran with {n} torch thread{"s" * (n != 1)}'
+    else:
+        said = 'Torch threads per training: ' + ', '.join(
+            f'{name} {"unknown" if n is None else n}' for name, n in threads.items())
+    return (f" {said} (a training's float-level order, and with it the trained model, "
+            f"changes with its thread count: compare these rows with another study's only "
+            f"where the counts agree).")
+
+
 def write_report(study_dir: str) -> str:
     runs = Runs(study_dir)
     bench_path = osp.join(study_dir, 'benchmark.json')
@@ -507,10 +525,10 @@ def write_report(study_dir: str) -> str:
                 else f'the last invocation took {meta["minutes"]:.1f} min, reusing '
                      f'{len(meta["skipped_steps"])} earlier steps')
         first = (meta.get('data_seeds') or [0])[0]
-        out += [f'Measured on {meta["device"]}; {took} (`{meta["command"]}`). Seeds fixed '
+        out += [f'Timed on {meta["device"]}; {took} (`{meta["command"]}`). Seeds fixed '
                 f'(ToyVID seed {first} for sections 1-6, training seed 0). Each trained '
                 f'variant differs from the shipped config `{meta["ssga_config"]}` only by the '
-                f'options listed in `study.json`.', '']
+                f'options listed in `study.json`.{training_threads(meta)}', '']
 
     # 1. base vs +SSGA
     header, rows = main_comparison(runs, bench)
