@@ -352,15 +352,16 @@ def main(args) -> None:
     main_study.say(f'study finished in {minutes:.1f} min')
     with open(osp.join(main_study.out, 'benchmark.json')) as f:
         device = json.load(f)['device']  # what the models ran on (GPU or CPU)
+
+    def step_name(st: Study, step: str) -> str:  # another dataset's steps by its folder
+        return step if st is main_study else f'data_seed{st.data_seed}/{step}'
+
     with open(osp.join(main_study.out, 'study.json'), 'w') as f:
         json.dump(dict(device=f'{device}; {os.cpu_count()} CPU cores', minutes=minutes,
-                       skipped_steps=[s if st is main_study else f'data_seed{st.data_seed}/{s}'
-                                      for st in studies for s in st.skipped],
+                       skipped_steps=[step_name(st, s) for st in studies for s in st.skipped],
                        # None: trained before the study recorded thread counts
-                       training_threads={
-                           n if st is main_study else f'data_seed{st.data_seed}/{n}':
-                           st.training_threads.get(n) for st in studies
-                           for n in st.asked_trainings},
+                       training_threads={step_name(st, n): st.training_threads.get(n)
+                                         for st in studies for n in st.asked_trainings},
                        command=' '.join(['python'] + sys.argv), ssga_config=SSGA_CFG,
                        base_config=BASE_CFG, selsa_config=SELSA_CFG,
                        detr_base_config=DETR_BASE_CFG, detr_ssga_config=DETR_SSGA_CFG,

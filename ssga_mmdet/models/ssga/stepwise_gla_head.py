@@ -83,8 +83,8 @@ class StepwiseGLAHead(BaseModule):
             current frame; where no box reaches ``match_iou_thr``, the current object's own
             dE_0 (as a frame with no past is its own reference). The matched RoIs of
             'base_head', embedded once per frame instead of once per stage; the memory keeps
-            a frame's N boxes and embeddings instead of its feature maps. It needs ``roi_source='matched'`` (and
-            ignores ``glimpse_scales``).
+            a frame's N boxes and embeddings instead of its feature maps. It needs
+            ``roi_source='matched'`` (and ignores ``glimpse_scales``).
         memory_objects (int, optional): how many of a frame's objects ``remember`` keeps for
             the later frames' matching (boxes, and with 'neighbour_embeds' their embeddings):
             its best-scoring ones, so that a frame embeds K boxes instead of N. A cost knob,
