@@ -278,11 +278,51 @@ def test_proposal_memory_keeps_the_proposals_and_their_base_embeddings():
               **NEIGHBOUR_EMBEDS)
 
 
-@pytest.mark.parametrize('memory_boxes', ['regressed', 'proposals'])
+def test_proposals_and_best_memory_adds_the_best_objects_regressed_boxes():
+    """adapter memory_boxes='proposals_and_best', reembed_objects=K: a frame leaves its N
+    proposals with their dE_0 and after them the B_0 of its K best-scoring objects, each
+    embedded by the box head on that box; with the head's memory_objects the kept objects'
+    proposals stay, the K best B_0 still follow. K goes with this memory only."""
+    k = 3
+    model = build('faster_rcnn', num_stages=1, adapter=dict(
+        memory_boxes='proposals_and_best', reembed_objects=k, reembed_sampling_ratio=2),
+        **NEIGHBOUR_EMBEDS)
+    regressed = build('faster_rcnn', num_stages=1, adapter=dict(reembed_sampling_ratio=2),
+                      **NEIGHBOUR_EMBEDS)
+    adapter, head = model.adapter, model.ssga_head
+    _, nb_feats, _, neighbour = two_frames(adapter)
+    with torch.no_grad():
+        kept = head.remember(nb_feats, neighbour, adapter)
+        n = neighbour.boxes_xyxy.shape[1]
+        best = neighbour.scores[0].argsort(descending=True)[:k]
+        assert kept.boxes_xyxy.shape == (1, n + k, 4)
+        assert torch.equal(kept.boxes_xyxy[0, :n], neighbour.state['rois'][0])
+        assert torch.equal(kept.boxes_xyxy[0, n:], neighbour.boxes_xyxy[0, best])
+        assert torch.equal(kept.embeds[0, :n], neighbour.embeds[0])
+        all_regressed = regressed.adapter.box_embeds(neighbour)[0]
+        torch.testing.assert_close(kept.embeds[0, n:], all_regressed[best],
+                                   atol=1e-5, rtol=1e-5)
+        head.memory_objects = 4
+        kept = head.remember(nb_feats, neighbour, adapter)
+        top = neighbour.scores[0].topk(4).indices
+        assert torch.equal(kept.boxes_xyxy[0, :4], neighbour.state['rois'][0, top])
+        assert torch.equal(kept.boxes_xyxy[0, 4:], neighbour.boxes_xyxy[0, best])
+        assert kept.embeds.shape[1] == 4 + k
+    for adapter_cfg in (dict(memory_boxes='proposals_and_best'),
+                        dict(memory_boxes='regressed', reembed_objects=k),
+                        dict(memory_boxes='proposals_and_best', reembed_objects=0)):
+        with pytest.raises(ValueError, match='reembed_objects'):
+            build('faster_rcnn', adapter=adapter_cfg, **NEIGHBOUR_EMBEDS)
+
+
+@pytest.mark.parametrize('memory_boxes', ['regressed', 'proposals', 'proposals_and_best'])
 @pytest.mark.parametrize('memory_objects', [None, 5])
 def test_neighbour_embeds_train_and_predict_online(memory_objects, memory_boxes):
-    model = build('faster_rcnn', memory_objects=memory_objects,
-                  adapter=dict(memory_boxes=memory_boxes), **NEIGHBOUR_EMBEDS)
+    adapter = dict(memory_boxes=memory_boxes)
+    if memory_boxes == 'proposals_and_best':
+        adapter['reembed_objects'] = 4
+    model = build('faster_rcnn', memory_objects=memory_objects, adapter=adapter,
+                  **NEIGHBOUR_EMBEDS)
     model.train()
     tracks = [train_sample(5, [3, 4]), train_sample(7, [7, 6])]
     losses = model.loss(torch.randn(2, 3, 3, H, W), tracks)

@@ -234,8 +234,7 @@ class StepwiseGLAHead(BaseModule):
             keep = None  # (B, K) the best-scoring objects, or all of them
             if self.memory_objects is not None and self.memory_objects < frame.scores.shape[1]:
                 keep = frame.scores.detach().topk(self.memory_objects, dim=1).indices
-            boxes = adapter.memory_boxes_xyxy(frame).detach()
-            boxes = boxes if keep is None else take_rows(boxes, keep)
+            boxes = adapter.memory_boxes_xyxy(frame, keep).detach()
             if self.local_features != NEIGHBOUR_EMBEDS:
                 return NeighbourFrame(feats, boxes, frame_id=frame_id)
             return NeighbourFrame(feats, boxes, adapter.box_embeds(frame, keep).detach(),

@@ -53,16 +53,16 @@ class DetectorAdapter(metaclass=ABCMeta):
         box head, for families that have one (``StepwiseGLAHead(local_features='base_head')``)."""
         raise NotImplementedError(f'{type(self).__name__} has no box head that embeds RoIs')
 
-    def memory_boxes_xyxy(self, frame: FrameObjects) -> Tensor:
-        """(B, N, 4) input-pixel x1y1x2y2 boxes a frame leaves in the memory for the later
-        frames' matching ('matched' RoIs, 'neighbour_embeds'), one per object: B_0."""
-        return frame.boxes_xyxy
+    def memory_boxes_xyxy(self, frame: FrameObjects, keep: Optional[Tensor] = None) -> Tensor:
+        """(B, M, 4) input-pixel x1y1x2y2 boxes a frame leaves in the memory for the later
+        frames' matching ('matched' RoIs, 'neighbour_embeds'): B_0, one per object, or with
+        ``keep`` (B, K) object indices those objects' only."""
+        return frame.boxes_xyxy if keep is None else take_rows(frame.boxes_xyxy, keep)
 
     def box_embeds(self, frame: FrameObjects, keep: Optional[Tensor] = None) -> Tensor:
-        """(B, N, D): the base's embedding of each of ``memory_boxes_xyxy``, what
-        ``local_features='neighbour_embeds'`` keeps of a frame; with ``keep`` (B, K) object
-        indices, of those objects only (B, K, D). dE_0 itself where the embedding is what
-        predicted B_0 (a DETR query's decoder state)."""
+        """(B, M, D): the base's embedding of each of ``memory_boxes_xyxy(frame, keep)``,
+        what ``local_features='neighbour_embeds'`` keeps of a frame. dE_0 itself where the
+        embedding is what predicted B_0 (a DETR query's decoder state)."""
         return frame.embeds if keep is None else take_rows(frame.embeds, keep)
 
     @abstractmethod

@@ -42,7 +42,7 @@ from ..roi_sampler import GatherRoIAlign
 from .base import DetectorAdapter
 
 STAGE_TARGETS = ('rois', 'stage_input')
-MEMORY_BOXES = ('regressed', 'proposals')
+MEMORY_BOXES = ('regressed', 'proposals', 'proposals_and_best')
 
 
 class TwoStageAdapter(DetectorAdapter):
@@ -76,33 +76,48 @@ class TwoStageAdapter(DetectorAdapter):
             ``box_embeds`` embeds a frame's B_0 for the memory (``GatherRoIAlign``'s). None:
             as the base's RoI extractor, whose mmdet default 0 takes ceil(bin size) per axis
             and pads every box's bins to the largest box's count; 2 reads a fixed 2 x 2, an
-            approximation of the same embedding (the study note measures it). Only with
-            ``memory_boxes='regressed'``, which alone re-embeds.
+            approximation of the same embedding (the study note measures it). Only with a
+            ``memory_boxes`` that re-embeds.
         memory_boxes (str): which of a frame's boxes the memory keeps for the later frames'
-            matching, and whose embeddings ``local_features='neighbour_embeds'`` reads.
+            matching, and whose embeddings ``local_features='neighbour_embeds'`` reads; each
+            kept box comes with the box head's embedding of that very box.
             'regressed': B_0, the boxes the frame reports, embedded anew by the box head
             (``box_embeds``), a second box-head pass per frame on ``num_objects`` RoIs, as
             costly as the base's own. 'proposals': the RoIs the box head classified, with
-            dE_0, the embeddings it computed from them anyway: no extra pass, and the
-            current boxes are matched against the neighbour's proposals instead of its
-            regressed boxes. A cost knob, not a free one: finetuned this way on each ToyVID
-            study dataset, +SSGA lost degraded-frame accuracy against 'regressed' (the
-            study note has the figures), so the configs keep 'regressed'.
+            dE_0, the embeddings it computed from them anyway: no extra pass, but the
+            current boxes are matched against the neighbour's loose proposals, and on each
+            ToyVID study dataset +SSGA finetuned this way lost degraded-frame accuracy
+            against 'regressed' (the study note has the figures). 'proposals_and_best':
+            the proposals with their dE_0, and beside them the B_0 of the
+            ``reembed_objects`` best-scoring objects, embedded anew: the objects a later
+            frame's detections are likely to be get their tight box, every background
+            proposal still has a match, for a second box-head pass on a few RoIs only.
+        reembed_objects (int, optional): K, how many best-scoring objects' B_0
+            ``memory_boxes='proposals_and_best'`` re-embeds (required there, refused
+            elsewhere).
     """
 
     def __init__(self, detector: nn.Module, num_objects: int = 300,
                  stage_targets: str = 'stage_input',
                  stage_iou_thrs: Optional[Sequence[float]] = None,
                  reembed_sampling_ratio: Optional[int] = None,
-                 memory_boxes: str = 'regressed'):
+                 memory_boxes: str = 'regressed',
+                 reembed_objects: Optional[int] = None):
         super().__init__(detector)
         if memory_boxes not in MEMORY_BOXES:
             raise ValueError(f'memory_boxes must be one of {MEMORY_BOXES}, got {memory_boxes!r}')
-        if memory_boxes != 'regressed' and reembed_sampling_ratio is not None:
+        if memory_boxes == 'proposals' and reembed_sampling_ratio is not None:
             raise ValueError(f'reembed_sampling_ratio={reembed_sampling_ratio} samples the '
-                             f'boxes memory_boxes=\'regressed\' re-embeds; '
-                             f'memory_boxes={memory_boxes!r} embeds nothing anew')
+                             f'boxes the memory re-embeds; memory_boxes=\'proposals\' '
+                             f'embeds nothing anew')
+        if (memory_boxes == 'proposals_and_best') != (reembed_objects is not None):
+            raise ValueError(f'reembed_objects (K best-scoring B_0 re-embedded) goes with '
+                             f'memory_boxes=\'proposals_and_best\' and only there; got '
+                             f'memory_boxes={memory_boxes!r}, reembed_objects={reembed_objects}')
+        if reembed_objects is not None and reembed_objects < 1:
+            raise ValueError(f'reembed_objects must be >= 1, got {reembed_objects}')
         self.memory_boxes = memory_boxes
+        self.reembed_objects = reembed_objects
         if stage_targets not in STAGE_TARGETS:
             raise ValueError(f'stage_targets must be one of {STAGE_TARGETS}, '
                              f'got {stage_targets!r}')
@@ -269,25 +284,42 @@ class TwoStageAdapter(DetectorAdapter):
             roi_feats = roi_head.shared_head(roi_feats)
         return shared_fc_features(self.head, roi_feats)
 
-    def memory_boxes_xyxy(self, frame: FrameObjects) -> Tensor:
-        """(B, N, 4) B_0, or the proposals with ``memory_boxes='proposals'``."""
+    def memory_boxes_xyxy(self, frame: FrameObjects, keep: Optional[Tensor] = None) -> Tensor:
+        """(B, M, 4): B_0 ('regressed'), the proposals ('proposals'), or the proposals and
+        then the best objects' B_0 ('proposals_and_best'); ``keep`` (B, K) picks the objects
+        whose B_0 or proposal stays (the best objects' B_0 stay either way)."""
+        if self.memory_boxes == 'regressed':
+            return super().memory_boxes_xyxy(frame, keep)
+        proposals = frame.state['rois'] if keep is None else take_rows(frame.state['rois'], keep)
         if self.memory_boxes == 'proposals':
-            return frame.state['rois']
-        return frame.boxes_xyxy
+            return proposals
+        return torch.cat([proposals, take_rows(frame.boxes_xyxy, self.best_objects(frame))], 1)
 
     def box_embeds(self, frame: FrameObjects, keep: Optional[Tensor] = None) -> Tensor:
-        """dE_0 describes the head's input RoI (the proposal), not the B_0 regressed from it:
-        with ``memory_boxes='regressed'``, B_0 embedded by the same box head
-        (``embed_rois``), one RoI pass per frame, of the ``keep`` (B, K) objects only when
-        given; with 'proposals', dE_0 of the proposals the memory keeps."""
+        """(B, M, D), each of ``memory_boxes_xyxy(frame, keep)`` embedded by the box head.
+        dE_0 describes the head's input RoI (the proposal), not the B_0 regressed from it:
+        a kept B_0 is embedded anew by the same head (``embed_rois``), one RoI pass per
+        frame on the boxes it keeps; a proposal keeps its dE_0."""
+        if self.memory_boxes == 'regressed':
+            return self.embed_boxes(frame, frame.boxes_xyxy if keep is None
+                                    else take_rows(frame.boxes_xyxy, keep))
+        proposals = super().box_embeds(frame, keep)
         if self.memory_boxes == 'proposals':
-            return super().box_embeds(frame, keep)
-        boxes = frame.boxes_xyxy.detach()
-        if keep is not None:
-            boxes = take_rows(boxes, keep)
+            return proposals
+        best = take_rows(frame.boxes_xyxy, self.best_objects(frame))
+        return torch.cat([proposals, self.embed_boxes(frame, best)], 1)
+
+    def best_objects(self, frame: FrameObjects) -> Tensor:
+        """(B, K) indices of the ``reembed_objects`` best-scoring objects (all, if fewer)."""
+        scores = frame.scores.detach()
+        return scores.topk(min(self.reembed_objects, scores.shape[1]), dim=1).indices
+
+    def embed_boxes(self, frame: FrameObjects, boxes: Tensor) -> Tensor:
+        """(B, M, 4) input-pixel boxes -> (B, M, D) their box-head embeddings on the frame's
+        features, without gradient."""
         b, n, _ = boxes.shape
         with torch.no_grad():
-            rois = bbox2roi(list(boxes))
+            rois = bbox2roi(list(boxes.detach()))
             if self._box_roi_align is None:
                 roi_feats = self.roi_features(frame.feats, rois)
             else:
