@@ -24,7 +24,7 @@ demo: env
 # ablations on the first dataset (59 min more, measured) and DINO on the other two (~30 min
 # more); study-quick: the headline on one dataset (19.6 min from scratch, 2 threads).
 study: env
-	$(PYTHON_BIN) tools/toy_vid_study.py --parts headline peers detr
+	$(PYTHON_BIN) tools/toy_vid_study.py --parts headline memory peers detr
 
 study-full: env
 	$(PYTHON_BIN) tools/toy_vid_study.py

@@ -59,6 +59,15 @@ def test_every_variant_builds_the_head_it_names(name):
     assert reads_rois or head.local_features == 'neighbour_embeds'
 
 
+def test_memory_variant_is_the_shipped_model_with_every_box_re_embedded():
+    shipped, every = ssga_cfg([]).model.adapter, ssga_cfg(
+        study.VARIANTS['memory_regressed'][1]).model.adapter
+    assert (shipped.memory_boxes, shipped.reembed_objects) == ('proposals_and_best', 20)
+    assert (every.memory_boxes, every.reembed_objects) == ('regressed', None)
+    assert {k: v for k, v in every.items() if k not in ('memory_boxes', 'reembed_objects')} \
+        == {k: v for k, v in shipped.items() if k not in ('memory_boxes', 'reembed_objects')}
+
+
 def test_single_frame_videos(tmp_path):
     src = dict(videos=[dict(id=1, name='v')], categories=[],
                images=[dict(id=i, video_id=1, frame_id=i - 10, file_name=f'{i}.jpg')
@@ -231,6 +240,56 @@ def test_study_plan_trains_each_base_once_before_its_variants(tmp_path, monkeypa
     finetune = used_threads['train_ssga4']
     assert meta['training_threads'] == {'base': 1, 'ssga4': finetune, 'data_seed4/base': 1,
                                         'data_seed4/ssga4': finetune}
+
+
+def test_memory_part_trains_and_scores_the_other_memory_on_every_dataset(tmp_path,
+                                                                       monkeypatch):
+    calls = []
+    monkeypatch.setattr(study.Study, '_train',
+                        lambda self, variant, threads: calls.append((self.data_seed, variant)))
+    monkeypatch.setattr(study.Study, 'test', lambda self, run, *args, threads:
+                        calls.append((self.data_seed, run)))
+    benched = []
+    monkeypatch.setattr(study.Study, 'run', lambda self, name, cmd, threads:
+                        benched.append((name, cmd, threads)))
+    for seed, parts in ((0, ['headline', 'memory']), (1, ['headline', 'memory']),
+                        (2, ['headline'])):
+        one = study.Study(str(tmp_path / str(seed)), str(tmp_path / 'd'), seed, parts)
+        for job in one.jobs():
+            job()
+    for seed in (0, 1):
+        assert (seed, 'memory_regressed') in calls and (seed, 'memory_regressed_all') in calls
+    assert not any(seed == 2 and 'memory' in what for seed, what in calls)
+    one = study.Study(str(tmp_path / 'b'), str(tmp_path / 'd'), 0, ['headline', 'memory'])
+    monkeypatch.setattr(study.Study, 'checkpoint', lambda self, variant: f'{variant}.pth')
+    one.after_jobs()
+    name, cmd, threads = next(b for b in benched if b[0] == 'benchmark_memory_regressed')
+    assert 'memory_regressed.pth' in cmd and 'model.adapter.memory_boxes=regressed' in cmd
+    assert cmd[cmd.index('--deltas') + 1:cmd.index('--deltas') + 3] == ['1.0', '-1.0']
+    assert threads == 1
+
+
+def test_memory_section_compares_the_memories_per_dataset_and_their_latency(tmp_path):
+    runs = ['ssga4_all', 'memory_regressed_all']
+    fake_runs(tmp_path, runs, {'ssga4_all': 31.0, 'memory_regressed_all': 32.0},
+              {'ssga4_all': 41.0, 'memory_regressed_all': 40.0}, {}, {})
+    fake_runs(tmp_path / 'data_seed1', runs, {'ssga4_all': 40.0, 'memory_regressed_all': 39.0},
+              {'ssga4_all': 49.0, 'memory_regressed_all': 48.0}, {}, {})
+    meta = dict(datasets={'0': '.', '1': 'data_seed1'})
+    for name, ratios in (('benchmark.json', (1.4, 1.2)),
+                         ('benchmark_memory_regressed.json', (1.5, 1.25))):
+        (tmp_path / name).write_text(json.dumps(dict(device='CPU X', base_fps=20.0, rows=[
+            bench_row(1.0, 4.0, ratios[0]), bench_row(-1.0, 1.0, ratios[1])])))
+    text = '\n'.join(report.memory_section(str(tmp_path), meta))
+    # AP50 degraded shipped / every B_0 / difference, then clean, then all (40.0 each)
+    assert '| 0 | 31.0 | 32.0 | -1.0 | 41.0 | 40.0 | +1.0 | 40.0 | 40.0 | +0.0 |' in text
+    assert '| 1 | 40.0 | 39.0 | +1.0 | 49.0 | 48.0 | +1.0 |' in text
+    assert '| mean | 35.5 | 35.5 | +0.0 | 45.0 | 44.0 | +1.0 |' in text
+    assert '| std of the difference |  |  | 1.4 |  |  | 0.0 |' in text
+    assert ('on CPU X): shipped 1.40x with 4 stages, 1.20x with the first stage alone; '
+            'every B_0 1.50x with 4 stages, 1.25x with the first stage alone.') in text
+    (tmp_path / 'data_seed1' / 'test' / 'memory_regressed_all' / 'test.leaderboard.json').unlink()
+    assert report.memory_section(str(tmp_path), meta) == []
 
 
 def test_a_single_dataset_trains_its_base_on_every_worker_core(tmp_path, monkeypatch):

@@ -2,8 +2,10 @@
 do the paper's ablations hold at small scale? One command, fixed seeds:
 
     python tools/toy_vid_study.py [--work-dir work_dirs/toy_study] [--data data/toy_vid]
-        [--data-seeds 0 1 2] [--parts headline peers ablations detr detr_datasets] [--jobs 2]
-    make study          # the headline on datasets 0, 1 and 2; peers and DINO on dataset 0
+        [--data-seeds 0 1 2] [--parts headline memory peers ablations detr detr_datasets]
+        [--jobs 2]
+    make study          # the headline and the memory on datasets 0, 1 and 2; peers and DINO
+                        # on dataset 0
     make study-full     # every part (the ablations too) on dataset 0, the headline and
                         # DINO on 1 and 2
     make study-quick    # dataset 0, the headline only (base, +SSGA all stages / delta 0.9 /
@@ -22,9 +24,11 @@ base run on the first dataset only, and the report says so. For each dataset the
 4. scores each with ``tools/test.py`` on the ToyVID val videos (``VIDMetric``: all, degraded
    and clean frames), the 4-stage model also at delta 0.9 / 0.8 / 0.7 / 0.5, at delta 0.9 with
    the paper's stop rule (embeddings), with 1..3 stages, and on the val frames cut into
-   one-frame videos (no past frame at all);
+   one-frame videos (no past frame at all); with part ``memory`` (and ``ablations``) also
+   the model whose memory re-embeds every object's B_0 (variant ``memory_regressed``);
 5. times base vs SSGA side by side with ``tools/analysis_tools/benchmark.py`` (every
-   delta scored, and delta -1.0: the first stage only);
+   delta scored, and delta -1.0: the first stage only), and the ``memory_regressed`` model
+   at every stage and at the first one;
 6. (first dataset, part ``peers``) the peers (``PEER_RUNS``): finetunes SELSA (4 past
    frames) on the same base for as many iterations, scores it, the base and SSGA with online
    box rescoring, and times each side by side with its base;
@@ -104,6 +108,10 @@ VARIANTS = {
     'glimpse': ('glimpse RoIs (the enlarged current box, the paper\'s), base box head',
                 ['model.ssga_head.roi_source=glimpse'], ROIS_CFG),
     'rois_labels': ('stage labels from the proposals', ['model.adapter.stage_targets=rois']),
+    'memory_regressed': ('the memory of every object\'s B_0 re-embedded (100 RoIs a frame), '
+                         'not the proposals and the 20 best B_0',
+                         ['model.adapter.memory_boxes=regressed',
+                          'model.adapter.reembed_objects=None']),
     'roi_conv': ('local features by a grouped conv of a 5 x 5 matched RoI of one sample per bin '
                  '(REGO\'s)',
                  ['model.ssga_head.local_features=roi_conv',
@@ -125,7 +133,7 @@ DELTAS = (0.9, 0.8, 0.7, 0.5)
 TEST_CFG = 'model.ssga_head.test_cfg'  # the one home of delta, max_stages, stop_on
 
 
-PARTS = ('headline', 'peers', 'ablations', 'detr', 'detr_datasets')
+PARTS = ('headline', 'memory', 'peers', 'ablations', 'detr', 'detr_datasets')
 # the headline rows, scored on every dataset: the base, +SSGA with every stage, at the
 # default delta, and without any past frame
 HEADLINE = (('base', 'base', [], 'val'), ('ssga4_all', 'ssga4', [f'{TEST_CFG}.delta=1.0'], 'val'),
@@ -133,10 +141,14 @@ HEADLINE = (('base', 'base', [], 'val'), ('ssga4_all', 'ssga4', [f'{TEST_CFG}.de
             ('ssga4_single', 'ssga4', [f'{TEST_CFG}.delta=1.0'], 'single'))
 
 
+# part 'memory', on every dataset: the shipped memory against re-embedding every B_0
+MEMORY_RUNS = (('memory_regressed_all', 'memory_regressed', [f'{TEST_CFG}.delta=1.0'], 'val'),)
+
+
 def evaluations(parts=PARTS) -> list:
     """(run name, variant or 'base', test cfg-options, val json) of every scoring."""
     if 'ablations' not in parts:
-        return list(HEADLINE)
+        return list(HEADLINE) + list(MEMORY_RUNS) * ('memory' in parts)
     runs = [('base', 'base', [], 'val')]
     for name in VARIANTS:
         runs.append((f'{name}_all', name, [f'{TEST_CFG}.delta=1.0'], 'val'))
@@ -312,6 +324,8 @@ class Study:
             peers_after_ssga(self)
         if 'detr' in self.parts:
             detr_benchmark(self)
+        if 'memory' in self.parts or 'ablations' in self.parts:
+            memory_benchmark(self)
         bench = osp.join(self.out, 'benchmark.json')
         if not osp.exists(bench):
             self.run('benchmark', [self.py, 'tools/analysis_tools/benchmark.py', SSGA_CFG,
@@ -335,7 +349,8 @@ def main(args) -> None:
     studies = [Study(args.work_dir, args.data, first, args.parts, base_threads,
                      variant_threads)] + [
         Study(osp.join(args.work_dir, f'data_seed{seed}'), f'{args.data}_seed{seed}', seed,
-              ['headline'] + ['detr'] * detr_everywhere, base_threads, variant_threads,
+              ['headline'] + ['memory'] * ('memory' in args.parts) + ['detr'] * detr_everywhere,
+              base_threads, variant_threads,
               detr_seeds=DETR_FINETUNE_SEEDS[:1]) for seed in others]
     for study in studies:
         study.prepare_data()
@@ -499,6 +514,20 @@ def detr_job(study: 'Study') -> None:
     for run, model, options, val in detr_runs(study.detr_seeds):
         cfg = DETR_BASE_CFG if model == 'dino_base' else DETR_SSGA_CFG
         study.score(run, cfg, model, options, val, 1)
+
+
+def memory_benchmark(study: 'Study') -> None:
+    """The model with every B_0 re-embedded, timed as the shipped one (alone, 1 thread), at
+    every stage and at the first one: what the shipped memory saves per frame."""
+    out = osp.join(study.out, 'benchmark_memory_regressed.json')
+    if osp.exists(out):
+        study.skipped.append('benchmark_memory_regressed')
+        return
+    study.run('benchmark_memory_regressed', [
+        study.py, 'tools/analysis_tools/benchmark.py', SSGA_CFG,
+        study.checkpoint('memory_regressed'), '--num-frames', '200', '--deltas', '1.0', '-1.0',
+        '--out-json', out, '--cfg-options', *study.data_options(),
+        *VARIANTS['memory_regressed'][1]], threads=1)
 
 
 def detr_benchmark(study: 'Study') -> None:

@@ -6,6 +6,9 @@
 _base_ = ['./ssga_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py']
 
 model = dict(
+    # matched against the neighbour's B_0, as the RoI ablations always were (the shipped
+    # config's memory of proposals and best B_0 is for the embeddings it keeps)
+    adapter=dict(memory_boxes='regressed', reembed_objects=None),
     ssga_head=dict(
         # The base head's embedding (rather than a new grouped conv learnt on the 96 finetune
         # videos alone: on every study dataset that conv's stages grew more confident on val

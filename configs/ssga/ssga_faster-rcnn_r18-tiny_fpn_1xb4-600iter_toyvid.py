@@ -13,11 +13,17 @@ model = dict(
     # R-CNN's rising thresholds): with the R-CNN's 0.5 at every stage the last stage scored
     # the loose and the tight boxes around an object alike, so after NMS a loose one often
     # won, and COCO AP75 on clean val frames fell below the base's.
-    # The memory's B_0 are re-embedded from 2 x 2 samples per RoI bin, not the base's
-    # adaptive ceil(bin size) (up to 5 x 5 on the largest toy boxes): remember, SSGA's one
-    # fixed cost per frame, is then about a quarter cheaper, for the same embedding within
-    # a few percent (the study note measures both).
+    # The memory keeps every proposal with the embedding the base head computed from it,
+    # and beside them the regressed boxes B_0 of the frame's 20 best-scoring objects, embedded
+    # anew: remember, SSGA's one fixed cost per frame, runs the box head on 20 RoIs instead
+    # of 100, and every background proposal still finds its match in the next frame. Against
+    # all 100 B_0 re-embedded, on each study dataset: about the same degraded-frame accuracy,
+    # a little more on clean frames (the study note has the figures; 'regressed' is the
+    # other memory). The re-embedded RoIs read 2 x 2 samples per bin, not the base's adaptive
+    # ceil(bin size) (up to 5 x 5 on the largest toy boxes): the same embedding within a few
+    # percent, for a cheaper pass.
     adapter=dict(num_objects=100, stage_iou_thrs=(0.5, 0.6, 0.7, 0.7),
+                 memory_boxes='proposals_and_best', reembed_objects=20,
                  reembed_sampling_ratio=2),
     frozen_detector=True,
     unfrozen_detector_modules=[],
@@ -30,10 +36,10 @@ model = dict(
         hidden_dims=128,
         sigma_in_hidden=True,
         linear_reg=True,
-        # L_i: the base's own frozen box head's embedding of the neighbour's base box that
+        # L_i: the base's own frozen box head's embedding of the neighbour's box that
         # overlaps the current box best (the current object's own embedding where none
         # reaches IoU 0.5), computed once, when the neighbour was the current frame; the
-        # memory keeps each frame's 100 boxes and embeddings, no feature map. The base head's
+        # memory keeps each frame's 120 boxes and embeddings (above), no feature map. The base head's
         # embedding rather than a new grouped conv learnt on the 96 finetune videos alone: on
         # every study dataset that conv's stages grew more confident on val frames where
         # they were no more accurate (stage_diagnostics.py); the neighbour's matched box

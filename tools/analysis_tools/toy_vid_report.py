@@ -221,6 +221,58 @@ def datasets_section(study_dir: str, meta: dict) -> tuple:
                                                   for t, m, ok in checks]), ''], stats
 
 
+MEMORY_COLUMNS = (('AP50 degraded', 'degraded'), ('AP50 clean', 'clean'), ('AP50 all', 'all'))
+
+
+def memory_section(study_dir: str, meta: dict) -> list:
+    """Section "The memory" (part ``memory``): on every dataset, the shipped memory (each
+    proposal with its base embedding, and the best objects' B_0 re-embedded) against every
+    B_0 re-embedded (``memory_regressed``), and both timed over the base; empty for a study
+    without those runs."""
+    dirs = dataset_dirs(study_dir, meta)
+    if not all(osp.exists(osp.join(d, 'test', 'memory_regressed_all', 'test.leaderboard.json'))
+               for d in dirs.values()):
+        return []
+    numbers = {}
+    for seed, d in dirs.items():
+        runs = Runs(d)
+        numbers[seed] = {key: (runs.metric('ssga4_all', 'bbox_mAP_50', key),
+                               runs.metric('memory_regressed_all', 'bbox_mAP_50', key))
+                         for _, key in MEMORY_COLUMNS}
+    header = ['data seed'] + [f'{label}: {who}' for label, _ in MEMORY_COLUMNS
+                              for who in ('shipped', 'every B_0', 'shipped - every B_0')]
+    rows = [[seed] + [v for _, key in MEMORY_COLUMNS
+                      for v in (n[key][0], n[key][1], f'{n[key][0] - n[key][1]:+.1f}')]
+            for seed, n in numbers.items()]
+    diffs = {key: mean_std([n[key][0] - n[key][1] for n in numbers.values()])
+             for _, key in MEMORY_COLUMNS}
+    rows.append(['mean'] + [v for _, key in MEMORY_COLUMNS for v in (
+        mean_std([n[key][0] for n in numbers.values()])[0],
+        mean_std([n[key][1] for n in numbers.values()])[0], f'{diffs[key][0]:+.1f}')])
+    if len(numbers) > 1:
+        rows.append(['std of the difference'] + [v for _, key in MEMORY_COLUMNS
+                                                 for v in ('', '', f'{diffs[key][1]:.1f}')])
+    out = ['## The memory: which boxes a frame leaves for the next ones', '',
+           'The shipped memory keeps each of a frame\'s 100 proposals with the embedding the '
+           'base box head computed from it, and beside them the regressed boxes B_0 of its 20 '
+           'best-scoring objects, embedded anew (`model.adapter.memory_boxes='
+           '\'proposals_and_best\'`, `reembed_objects=20`); "every B_0" re-embeds all 100 '
+           'B_0 and keeps only them (`memory_boxes=\'regressed\'`, variant '
+           '`memory_regressed`), a box-head pass on 100 RoIs per frame instead of 20. Each '
+           'finetuned the same way on every dataset, scored with every stage; AP50 in '
+           'percent.', '', table(header, rows), '']
+    names = (('benchmark.json', 'shipped'), ('benchmark_memory_regressed.json', 'every B_0'))
+    if all(osp.exists(osp.join(study_dir, name)) for name, _ in names):
+        timed = [f'{label} {latency_ratio(study_dir, name, 1.0):.2f}x with 4 stages, '
+                 f'{latency_ratio(study_dir, name, -1.0):.2f}x with the first stage alone'
+                 for name, label in names]
+        with open(osp.join(study_dir, names[1][0])) as f:
+            device = json.load(f)['device']
+        out += [f'Latency over the base detector, each model timed side by side with it in '
+                f'its own run (first dataset, on {device}): {"; ".join(timed)}.', '']
+    return out
+
+
 def detr_section(runs: Runs, study_dir: str, meta: dict) -> list:
     """Section "DETR-family base" (the study's part ``detr``): SSGA on the toy DINO, one
     dataset, one row per finetune seed; nothing for a study made without that part."""
@@ -560,7 +612,8 @@ def write_report(study_dir: str) -> str:
         out += speed_section(bench)
 
     lines, stats = datasets_section(study_dir, meta)
-    out += lines + detr_section(runs, study_dir, meta) + detr_datasets_section(study_dir, meta)
+    out += (lines + memory_section(study_dir, meta) + detr_section(runs, study_dir, meta)
+            + detr_datasets_section(study_dir, meta))
     if not osp.exists(osp.join(runs.dir, 'test', 'ssga1_all', 'test.leaderboard.json')):
         out += ['The ablations (sections 2-6) were not part of this study (`--parts`; '
                 '`make study-full` runs them).', '']
