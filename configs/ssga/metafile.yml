@@ -82,11 +82,11 @@ Models:
   - Task: Video Object Detection
     Dataset: ToyVID
     Metrics:
-      box AP: 23.9
-      box AP@0.5: 37.7
-      box AP@0.5 (degraded frames): 32.3
-      box AP@0.5 (clean frames): 40.9
-      VID AP@0.5: 37.8
+      box AP: 23.7
+      box AP@0.5: 38.2
+      box AP@0.5 (degraded frames): 31.6
+      box AP@0.5 (clean frames): 41.5
+      VID AP@0.5: 38.3
   Weights: not released
 - Name: ssga_faster-rcnn_r50_fpn_8xb1-7e_imagenetvid
   In Collection: SSGA-Net
