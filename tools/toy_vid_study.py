@@ -285,6 +285,18 @@ class Study:
                                  *options, f'test_evaluator.outfile_prefix={work}/test'],
                  threads)
 
+    def benchmark(self, name: str, cfg: str, model: str, deltas: list,
+                  options: list = ()) -> None:
+        """``benchmark.py cfg`` on the trained ``model``'s checkpoint, side by side with its
+        base (200 val frames, alone, 1 thread), into ``<out>/<name>.json`` unless it exists."""
+        out = osp.join(self.out, f'{name}.json')
+        if osp.exists(out):
+            self.skipped.append(name)
+            return
+        self.run(name, [self.py, 'tools/analysis_tools/benchmark.py', cfg, self.checkpoint(model),
+                        '--num-frames', '200', '--deltas', *deltas, '--out-json', out,
+                        '--cfg-options', *self.data_options(), *options], threads=1)
+
     # ------------------------------------------------------------ the study
     def prepare_data(self) -> None:
         if not osp.exists(f'{self.data}/annotations/toy_vid_val.json'):
@@ -326,13 +338,7 @@ class Study:
             detr_benchmark(self)
         if 'memory' in self.parts or 'ablations' in self.parts:
             memory_benchmark(self)
-        bench = osp.join(self.out, 'benchmark.json')
-        if not osp.exists(bench):
-            self.run('benchmark', [self.py, 'tools/analysis_tools/benchmark.py', SSGA_CFG,
-                                   self.checkpoint('ssga4'), '--num-frames', '200',
-                                   '--deltas', '1.0', *map(str, DELTAS), '-1.0',
-                                   '--out-json', bench,
-                                   '--cfg-options', *self.data_options()], threads=1)
+        self.benchmark('benchmark', SSGA_CFG, 'ssga4', ['1.0', *map(str, DELTAS), '-1.0'])
 
 
 def main(args) -> None:
@@ -449,25 +455,7 @@ def test_peer(study: 'Study', run: str, threads: int) -> None:
 
 def benchmark_peer(study: 'Study', run: str) -> None:
     cfg, model, options, _ = PEER_RUNS[run]
-    out = osp.join(study.out, f'benchmark_{run}.json')
-    if osp.exists(out):
-        study.skipped.append(f'benchmark_{run}')
-        return
-    study.run(f'benchmark_{run}', [
-        study.py, 'tools/analysis_tools/benchmark.py', cfg, study.checkpoint(model),
-        '--num-frames', '200', '--deltas', '1.0', '--out-json', out,
-        '--cfg-options', *study.data_options(), *options], threads=1)
-
-
-def peers_job(study: 'Study') -> None:
-    """The peers that need no SSGA checkpoint: train the SELSA variants, score them and the
-    rescored base (the rescored SSGA waits for SSGA: ``peers_after_ssga``)."""
-    study.train('base')
-    for name in PEER_TRAININGS:
-        train_peer(study, name, threads=1)
-    for run, (_, model, _, _) in PEER_RUNS.items():
-        if model in PEER_TRAININGS or model == 'base':
-            test_peer(study, run, threads=1)
+    study.benchmark(f'benchmark_{run}', cfg, model, ['1.0'], options)
 
 
 def peers_after_ssga(study: 'Study') -> None:
@@ -517,30 +505,16 @@ def detr_job(study: 'Study') -> None:
 
 
 def memory_benchmark(study: 'Study') -> None:
-    """The model with every B_0 re-embedded, timed as the shipped one (alone, 1 thread), at
-    every stage and at the first one: what the shipped memory saves per frame."""
-    out = osp.join(study.out, 'benchmark_memory_regressed.json')
-    if osp.exists(out):
-        study.skipped.append('benchmark_memory_regressed')
-        return
-    study.run('benchmark_memory_regressed', [
-        study.py, 'tools/analysis_tools/benchmark.py', SSGA_CFG,
-        study.checkpoint('memory_regressed'), '--num-frames', '200', '--deltas', '1.0', '-1.0',
-        '--out-json', out, '--cfg-options', *study.data_options(),
-        *VARIANTS['memory_regressed'][1]], threads=1)
+    """The model with every B_0 re-embedded, timed as the shipped one, at every stage and at
+    the first one: what the shipped memory saves per frame."""
+    study.benchmark('benchmark_memory_regressed', SSGA_CFG, 'memory_regressed', ['1.0', '-1.0'],
+                    VARIANTS['memory_regressed'][1])
 
 
 def detr_benchmark(study: 'Study') -> None:
     """SSGA on DINO (the first finetune seed's model) side by side with the DINO base."""
-    out = osp.join(study.out, 'benchmark_dino.json')
-    if osp.exists(out):
-        study.skipped.append('benchmark_dino')
-        return
-    study.run('benchmark_dino', [
-        study.py, 'tools/analysis_tools/benchmark.py', DETR_SSGA_CFG,
-        study.checkpoint(f'dino_ssga4_seed{DETR_FINETUNE_SEEDS[0]}'), '--num-frames', '200',
-        '--deltas', '1.0', '0.9', '-1.0', '--out-json', out,
-        '--cfg-options', *study.data_options()], threads=1)
+    study.benchmark('benchmark_dino', DETR_SSGA_CFG, f'dino_ssga4_seed{DETR_FINETUNE_SEEDS[0]}',
+                    ['1.0', '0.9', '-1.0'])
 
 
 def parse_args(argv=None):
