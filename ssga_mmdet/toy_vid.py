@@ -121,7 +121,11 @@ def make_toy_vid(out_dir, seed=0, num_videos=(96, 24), num_frames=20, size=128,
     for folder in ('annotations', 'ImageSets'):
         os.makedirs(osp.join(out_dir, folder), exist_ok=True)
     for split_index, (split, count) in enumerate(zip(SPLITS, num_videos)):
-        coco = dict(categories=TOY_VID_CATEGORIES, videos=[], images=[], annotations=[])
+        # COCO's own info field: what made the split, so that a reader can check which
+        # dataset a folder holds (the study refuses a folder of another seed)
+        coco = dict(info=dict(description='ToyVID', seed=seed, num_frames=num_frames,
+                              size=size),
+                    categories=TOY_VID_CATEGORIES, videos=[], images=[], annotations=[])
         for video_index in range(count):
             rng_seq = np.random.SeedSequence(seed, spawn_key=(split_index, video_index))
             _add_video(coco, paths, f'{split}/toyvid_{split}_{video_index:04d}',

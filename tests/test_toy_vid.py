@@ -193,9 +193,11 @@ def test_the_generic_vid_dataset_reads_it(small):
 
 def test_cli_writes_a_dataset_and_refuses_to_overwrite(tmp_path):
     cli = load_tool('tools/dataset_converters/make_toy_vid.py')
-    cli.main([str(tmp_path), '--num-videos', '1', '1', '--num-frames', '3', '--size', '160'])
+    cli.main([str(tmp_path), '--num-videos', '1', '1', '--num-frames', '3', '--size', '160',
+              '--seed', '7'])
     coco = load(tmp_path / 'annotations' / 'toy_vid_val.json')
     assert len(coco['images']) == 3 and coco['images'][0]['width'] == 160
+    assert coco['info'] == dict(description='ToyVID', seed=7, num_frames=3, size=160)
     assert cv2.imread(str(tmp_path / 'Data' / 'VID' / coco['images'][0]['file_name'])).shape \
         == (160, 160, 3)
     with pytest.raises(FileExistsError):

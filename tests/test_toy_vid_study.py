@@ -214,7 +214,8 @@ def test_study_plan_trains_each_base_once_before_its_variants(tmp_path, monkeypa
         elif name == 'make_toy_vid':
             ann = Path(cmd[2]) / 'annotations'
             ann.mkdir(parents=True)
-            (ann / 'toy_vid_val.json').write_text(json.dumps(dict(images=[], videos=[])))
+            (ann / 'toy_vid_val.json').write_text(json.dumps(dict(
+                info=dict(seed=int(cmd[cmd.index('--seed') + 1])), images=[], videos=[])))
 
     monkeypatch.setattr(study.Study, 'run', fake_run)
     args = study.parse_args(['--work-dir', str(tmp_path / 'w'), '--data', str(tmp_path / 'd'),
@@ -290,6 +291,23 @@ def test_memory_section_compares_the_memories_per_dataset_and_their_latency(tmp_
             'every B_0 1.50x with 4 stages, 1.25x with the first stage alone.') in text
     (tmp_path / 'data_seed1' / 'test' / 'memory_regressed_all' / 'test.leaderboard.json').unlink()
     assert report.memory_section(str(tmp_path), meta) == []
+
+
+def test_data_or_work_dir_of_another_seed_is_refused(tmp_path):
+    """A folder that already holds ToyVID is used only if it is of the asked seed, and a work
+    dir only for the first dataset it holds the runs of: either would otherwise pass another
+    dataset's data or models for this one's."""
+    ann = tmp_path / 'd' / 'annotations'
+    ann.mkdir(parents=True)
+    for info, says in ((dict(seed=0), 'ToyVID of seed 0'), ({}, 'ToyVID of no seed')):
+        (ann / 'toy_vid_val.json').write_text(json.dumps(dict(info=info, images=[], videos=[])))
+        one = study.Study(str(tmp_path / 'w'), str(tmp_path / 'd'), 5, ['headline'])
+        with pytest.raises(ValueError, match=f'toy_vid_val.json: {says}.*data seed 5'):
+            one.prepare_data()
+    (tmp_path / 'w' / 'study.json').write_text(json.dumps(dict(data_seeds=[0, 1, 2])))
+    study.check_work_dir(str(tmp_path / 'w'), 0)
+    with pytest.raises(ValueError, match='holds the runs of data seed 0'):
+        study.check_work_dir(str(tmp_path / 'w'), 5)
 
 
 def test_a_single_dataset_trains_its_base_on_every_worker_core(tmp_path, monkeypatch):

@@ -299,9 +299,18 @@ class Study:
 
     # ------------------------------------------------------------ the study
     def prepare_data(self) -> None:
-        if not osp.exists(f'{self.data}/annotations/toy_vid_val.json'):
+        val = f'{self.data}/annotations/toy_vid_val.json'
+        if not osp.exists(val):
             self.run('make_toy_vid', [self.py, 'tools/dataset_converters/make_toy_vid.py',
                                       self.data, '--seed', str(self.data_seed)], 2)
+        with open(val) as f:
+            made = json.load(f).get('info', {})
+        if made.get('seed') != self.data_seed:
+            seed = ('no seed (made before ToyVID recorded it)' if 'seed' not in made
+                    else f'seed {made["seed"]}')
+            raise ValueError(f'{val}: ToyVID of {seed}, the study asks for data seed '
+                             f'{self.data_seed}; give another --data (or delete the folder to '
+                             f'generate it)')
         single = f'{self.data}/annotations/toy_vid_single.json'
         if not osp.exists(single):
             write_single_frame_videos(f'{self.data}/annotations/toy_vid_val.json', single)
@@ -341,6 +350,19 @@ class Study:
         self.benchmark('benchmark', SSGA_CFG, 'ssga4', ['1.0', *map(str, DELTAS), '-1.0'])
 
 
+def check_work_dir(work_dir: str, first_seed: int) -> None:
+    """Refuse a work dir whose first dataset's runs (its top level) are of another seed: the
+    study would reuse them as this dataset's."""
+    path = osp.join(work_dir, 'study.json')
+    if not osp.exists(path):
+        return
+    with open(path) as f:
+        seeds = json.load(f).get('data_seeds') or [0]
+    if seeds[0] != first_seed:
+        raise ValueError(f'{work_dir} holds the runs of data seed {seeds[0]} (study.json); '
+                         f'data seed {first_seed} first needs another --work-dir')
+
+
 def main(args) -> None:
     start = time.time()
     first, *others = args.data_seeds
@@ -358,6 +380,7 @@ def main(args) -> None:
               ['headline'] + ['memory'] * ('memory' in args.parts) + ['detr'] * detr_everywhere,
               base_threads, variant_threads,
               detr_seeds=DETR_FINETUNE_SEEDS[:1]) for seed in others]
+    check_work_dir(args.work_dir, first)
     for study in studies:
         study.prepare_data()
     with ThreadPoolExecutor(args.jobs) as pool:
