@@ -293,6 +293,44 @@ def test_memory_section_compares_the_memories_per_dataset_and_their_latency(tmp_
     assert report.memory_section(str(tmp_path), meta) == []
 
 
+def test_make_study_parts_run_every_training_scoring_and_benchmark(tmp_path, monkeypatch):
+    """`make study`'s parts end to end with the tools replaced by a recorder: every SELSA
+    and DINO training, the memory variant on every dataset, and each benchmark once."""
+    steps = []
+
+    def fake_run(self, name, cmd, threads):
+        steps.append(name if self.data_seed == 0 else f'{self.data_seed}/{name}')
+        if '--work-dir' in cmd and name.startswith('train_'):
+            work = Path(cmd[cmd.index('--work-dir') + 1])
+            work.mkdir(parents=True, exist_ok=True)
+            (work / 'last_checkpoint').write_text(str(work / 'ckpt.pth'))
+        elif name.startswith('test_'):
+            work = Path(cmd[cmd.index('--work-dir') + 1])
+            fake_runs(work.parent.parent, [work.name], {}, {}, {}, {})
+        elif '--out-json' in cmd:
+            Path(cmd[cmd.index('--out-json') + 1]).write_text(json.dumps(dict(device='cpu')))
+        elif name == 'make_toy_vid':
+            ann = Path(cmd[2]) / 'annotations'
+            ann.mkdir(parents=True)
+            (ann / 'toy_vid_val.json').write_text(json.dumps(dict(
+                info=dict(seed=int(cmd[cmd.index('--seed') + 1])), images=[], videos=[])))
+        elif name == 'report':
+            Path(cmd[-1], 'report.md').write_text('')
+
+    monkeypatch.setattr(study.Study, 'run', fake_run)
+    study.main(study.parse_args(['--work-dir', str(tmp_path / 'w'), '--data', str(tmp_path / 'd'),
+                                 '--data-seeds', '0', '1', '--parts', 'headline', 'memory',
+                                 'peers', 'detr']))
+    for name in ['train_base', 'train_ssga4', 'train_memory_regressed', 'train_selsa4',
+                 'train_dino_base', *(f'train_dino_ssga4_seed{s}' for s in
+                                      study.DETR_FINETUNE_SEEDS), 'test_memory_regressed_all',
+                 'test_selsa4', 'test_dino_ssga4_seed0_all', '1/train_memory_regressed',
+                 '1/test_memory_regressed_all', 'benchmark', 'benchmark_memory_regressed',
+                 'benchmark_dino', 'benchmark_selsa4', 'report']:
+        assert steps.count(name) == 1, name
+    assert not any(s.startswith('1/') and ('selsa' in s or 'dino' in s) for s in steps)
+
+
 def test_data_or_work_dir_of_another_seed_is_refused(tmp_path):
     """A folder that already holds ToyVID is used only if it is of the asked seed, and a work
     dir only for the first dataset it holds the runs of: either would otherwise pass another

@@ -481,6 +481,17 @@ def benchmark_peer(study: 'Study', run: str) -> None:
     study.benchmark(f'benchmark_{run}', cfg, model, ['1.0'], options)
 
 
+def peers_job(study: 'Study') -> None:
+    """The peers that need no SSGA checkpoint: train the SELSA variants, score them and the
+    rescored base (the rescored SSGA waits for SSGA: ``peers_after_ssga``)."""
+    study.train('base')
+    for name in PEER_TRAININGS:
+        train_peer(study, name, threads=1)
+    for run, (_, model, _, _) in PEER_RUNS.items():
+        if model in PEER_TRAININGS or model == 'base':
+            test_peer(study, run, threads=1)
+
+
 def peers_after_ssga(study: 'Study') -> None:
     """The remaining peer scorings, then every peer benchmark (alone, as SSGA's)."""
     for run in PEER_RUNS:
