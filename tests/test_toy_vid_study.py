@@ -186,6 +186,28 @@ def test_quick_study_report_has_the_headline_and_says_what_did_not_run(tmp_path)
     assert 'sections 2-6) were not part of this study' in text and '## 2.' not in text
 
 
+def leave_step_outputs(name: str, cmd: list) -> None:
+    """What a study step leaves behind, for a study whose tools are replaced by a recorder: a
+    training its checkpoint pointer, a scoring its leaderboard, a benchmark its json, the
+    generator a val json of its seed."""
+    if name.startswith('train_'):
+        work = Path(cmd[cmd.index('--work-dir') + 1])
+        work.mkdir(parents=True, exist_ok=True)
+        (work / 'last_checkpoint').write_text(str(work / 'ckpt.pth'))
+    elif name.startswith('test_'):
+        work = Path(cmd[cmd.index('--work-dir') + 1])
+        fake_runs(work.parent.parent, [work.name], {}, {}, {}, {})
+    elif '--out-json' in cmd:
+        rows = [bench_row(d, 4.0, 2.0) for d in (1.0, 0.9)]
+        Path(cmd[cmd.index('--out-json') + 1]).write_text(
+            json.dumps(dict(device='cpu', base_fps=20.0, rows=rows)))
+    elif name == 'make_toy_vid':
+        ann = Path(cmd[2]) / 'annotations'
+        ann.mkdir(parents=True)
+        (ann / 'toy_vid_val.json').write_text(json.dumps(dict(
+            info=dict(seed=int(cmd[cmd.index('--seed') + 1])), images=[], videos=[])))
+
+
 @pytest.mark.parametrize('jobs', ['1', '2'])
 def test_study_plan_trains_each_base_once_before_its_variants(tmp_path, monkeypatch, jobs):
     """The orchestration with the tools replaced by a recorder that writes what each step
@@ -198,24 +220,9 @@ def test_study_plan_trains_each_base_once_before_its_variants(tmp_path, monkeypa
     def fake_run(self, name, cmd, threads):
         calls.append((self.data_seed, name, cmd))
         used_threads[name] = threads
-        if name.startswith('train_'):
-            work = Path(cmd[cmd.index('--work-dir') + 1])
-            work.mkdir(parents=True, exist_ok=True)
-            (work / 'last_checkpoint').write_text(str(work / 'ckpt.pth'))
-        elif name.startswith('test_'):
-            work = Path(cmd[cmd.index('--work-dir') + 1])
-            fake_runs(work.parent.parent, [work.name], {}, {}, {}, {})
-        elif name == 'benchmark':
-            rows = [bench_row(d, 4.0, 2.0) for d in (1.0, 0.9)]
-            Path(cmd[cmd.index('--out-json') + 1]).write_text(
-                json.dumps(dict(device='cpu', base_fps=20.0, rows=rows)))
-        elif name == 'report':
+        leave_step_outputs(name, cmd)
+        if name == 'report':
             report.write_report(cmd[-1])
-        elif name == 'make_toy_vid':
-            ann = Path(cmd[2]) / 'annotations'
-            ann.mkdir(parents=True)
-            (ann / 'toy_vid_val.json').write_text(json.dumps(dict(
-                info=dict(seed=int(cmd[cmd.index('--seed') + 1])), images=[], videos=[])))
 
     monkeypatch.setattr(study.Study, 'run', fake_run)
     args = study.parse_args(['--work-dir', str(tmp_path / 'w'), '--data', str(tmp_path / 'd'),
@@ -300,21 +307,8 @@ def test_make_study_parts_run_every_training_scoring_and_benchmark(tmp_path, mon
 
     def fake_run(self, name, cmd, threads):
         steps.append(name if self.data_seed == 0 else f'{self.data_seed}/{name}')
-        if '--work-dir' in cmd and name.startswith('train_'):
-            work = Path(cmd[cmd.index('--work-dir') + 1])
-            work.mkdir(parents=True, exist_ok=True)
-            (work / 'last_checkpoint').write_text(str(work / 'ckpt.pth'))
-        elif name.startswith('test_'):
-            work = Path(cmd[cmd.index('--work-dir') + 1])
-            fake_runs(work.parent.parent, [work.name], {}, {}, {}, {})
-        elif '--out-json' in cmd:
-            Path(cmd[cmd.index('--out-json') + 1]).write_text(json.dumps(dict(device='cpu')))
-        elif name == 'make_toy_vid':
-            ann = Path(cmd[2]) / 'annotations'
-            ann.mkdir(parents=True)
-            (ann / 'toy_vid_val.json').write_text(json.dumps(dict(
-                info=dict(seed=int(cmd[cmd.index('--seed') + 1])), images=[], videos=[])))
-        elif name == 'report':
+        leave_step_outputs(name, cmd)
+        if name == 'report':
             Path(cmd[-1], 'report.md').write_text('')
 
     monkeypatch.setattr(study.Study, 'run', fake_run)
