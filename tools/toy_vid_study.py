@@ -313,7 +313,7 @@ class Study:
                              f'generate it)')
         single = f'{self.data}/annotations/toy_vid_single.json'
         if not osp.exists(single):
-            write_single_frame_videos(f'{self.data}/annotations/toy_vid_val.json', single)
+            write_single_frame_videos(val, single)
 
     def jobs(self) -> list:
         """Independent chains of steps (callables), longest first, so that the workers of a
