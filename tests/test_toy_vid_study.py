@@ -296,6 +296,14 @@ def test_memory_section_compares_the_memories_per_dataset_and_their_latency(tmp_
     assert '| std of the difference |  |  | 1.4 |  |  | 0.0 |' in text
     assert ('on CPU X): shipped 1.40x with 4 stages, 1.20x with the first stage alone; '
             'every B_0 1.50x with 4 stages, 1.25x with the first stage alone.') in text
+    assert "each of a frame's N proposals" in text  # no config dump: no figure made up
+    # the prose names the memory sizes the trained model's dumped config has
+    (tmp_path / 'ssga4').mkdir()
+    (tmp_path / 'ssga4' / 'ssga_x.py').write_text(
+        "model = dict(adapter=dict(num_objects=60, reembed_objects=7))\n")
+    text = '\n'.join(report.memory_section(str(tmp_path), meta))
+    assert ("each of a frame's 60 proposals" in text and 'its 7 best-scoring objects' in text
+            and 'a box-head pass on 60 RoIs per frame instead of 7' in text)
     (tmp_path / 'data_seed1' / 'test' / 'memory_regressed_all' / 'test.leaderboard.json').unlink()
     assert report.memory_section(str(tmp_path), meta) == []
 

@@ -108,8 +108,8 @@ VARIANTS = {
     'glimpse': ('glimpse RoIs (the enlarged current box, the paper\'s), base box head',
                 ['model.ssga_head.roi_source=glimpse'], ROIS_CFG),
     'rois_labels': ('stage labels from the proposals', ['model.adapter.stage_targets=rois']),
-    'memory_regressed': ('the memory of every object\'s B_0 re-embedded (100 RoIs a frame), '
-                         'not the proposals and the 20 best B_0',
+    'memory_regressed': ('the memory of every object\'s B_0 re-embedded, not the proposals '
+                         'and the best objects\' B_0',
                          ['model.adapter.memory_boxes=regressed',
                           'model.adapter.reembed_objects=None']),
     'roi_conv': ('local features by a grouped conv of a 5 x 5 matched RoI of one sample per bin '

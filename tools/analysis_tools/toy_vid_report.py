@@ -252,15 +252,16 @@ def memory_section(study_dir: str, meta: dict) -> list:
     if len(numbers) > 1:
         rows.append(['std of the difference'] + [v for _, key in MEMORY_COLUMNS
                                                  for v in ('', '', f'{diffs[key][1]:.1f}')])
+    objects, best = trained_memory_sizes(study_dir)
     out = ['## The memory: which boxes a frame leaves for the next ones', '',
-           'The shipped memory keeps each of a frame\'s 100 proposals with the embedding the '
-           'base box head computed from it, and beside them the regressed boxes B_0 of its 20 '
-           'best-scoring objects, embedded anew (`model.adapter.memory_boxes='
-           '\'proposals_and_best\'`, `reembed_objects=20`); "every B_0" re-embeds all 100 '
-           'B_0 and keeps only them (`memory_boxes=\'regressed\'`, variant '
-           '`memory_regressed`), a box-head pass on 100 RoIs per frame instead of 20. Each '
-           'finetuned the same way on every dataset, scored with every stage; AP50 in '
-           'percent.', '', table(header, rows), '']
+           f'The shipped memory keeps each of a frame\'s {objects} proposals with the embedding '
+           f'the base box head computed from it, and beside them the regressed boxes B_0 of '
+           f'its {best} best-scoring objects, embedded anew (`model.adapter.memory_boxes='
+           f'\'proposals_and_best\'`, `reembed_objects={best}`); "every B_0" re-embeds all '
+           f'{objects} B_0 and keeps only them (`memory_boxes=\'regressed\'`, variant '
+           f'`memory_regressed`), a box-head pass on {objects} RoIs per frame instead of '
+           f'{best}. Each finetuned the same way on every dataset, scored with every stage; '
+           f'AP50 in percent.', '', table(header, rows), '']
     names = (('benchmark.json', 'shipped'), ('benchmark_memory_regressed.json', 'every B_0'))
     if all(osp.exists(osp.join(study_dir, name)) for name, _ in names):
         timed = [f'{label} {latency_ratio(study_dir, name, 1.0):.2f}x with 4 stages, '
@@ -271,6 +272,19 @@ def memory_section(study_dir: str, meta: dict) -> list:
         out += [f'Latency over the base detector, each model timed side by side with it in '
                 f'its own run (first dataset, on {device}): {"; ".join(timed)}.', '']
     return out
+
+
+def trained_memory_sizes(study_dir: str, model: str = 'ssga4') -> tuple:
+    """(objects per frame, best objects re-embedded) of the two-stage adapter the trained
+    ``model`` ran with, from the config mmengine dumped into its work dir (so the prose
+    follows the config); ('N', 'K') for a run without one."""
+    from glob import glob
+    dumped = sorted(glob(osp.join(study_dir, model, '*.py')))
+    if not dumped:
+        return 'N', 'K'
+    from mmengine.config import Config
+    adapter = Config.fromfile(dumped[0]).model.get('adapter', {})
+    return adapter.get('num_objects', 'N'), adapter.get('reembed_objects', 'K')
 
 
 def detr_section(runs: Runs, study_dir: str, meta: dict) -> list:
