@@ -466,6 +466,40 @@ def test_mean_scores_report_the_average_of_the_base_and_stage_logits():
         build('faster_rcnn', test_cfg=dict(scores='max'))
 
 
+def test_temperature_divides_the_reported_stage_logits_and_nothing_else():
+    """test_cfg.temperature T: a frame whose stages ran reports the last stage's logits / T
+    (softer class probabilities, the same boxes, the same stages run); with no stage
+    (max_stages=0) a frame reports the base's logits, the base detector's result."""
+    model = build('faster_rcnn', num_stages=2, test_cfg=dict(delta=0.5, temperature=2.0))
+    perturb_stages(model, scale=0.02)
+    model.eval()
+    images = torch.randn(1, 3, 3, H, W)
+    with torch.no_grad():
+        model.ssga_head.max_stages = 0
+        first = frame_sample(0, img_id=100, with_gt=False)
+        frame, _, outputs = model.refine_frame(images[0, :1], first, 0, delta=0.5)
+        assert outputs == [] and model.ssga_head.final_logits(frame, outputs) is frame.logits
+        model.ssga_head.max_stages = None
+        model.predict(images[:, :2], [clip(2)])  # frames 0 and 1 enter the memory
+        sample = frame_sample(2, img_id=102, with_gt=False)
+        frame, _, outputs = model.refine_frame(images[0, 2:], sample, 2, delta=0.5)
+        assert outputs
+        last = outputs[-1]
+        torch.testing.assert_close(model.ssga_head.final_logits(frame, outputs),
+                                   last['logits'] / 2.0)
+        expected = model.adapter.predict(last['logits'] / 2.0, last['boxes'], last['deltas'],
+                                         frame, [sample], True)[0]
+        got, _, info = model.detect_frame(images[0, 2:], sample, 2, True)
+        model.ssga_head.temperature = 1.0
+        plain, _, plain_info = model.detect_frame(images[0, 2:], sample, 2, True)
+    assert_same_instances(got, expected, exact=False)
+    assert info == plain_info  # the stop reads the stages' own probabilities
+    assert got.scores.max() < plain.scores.max()  # softer
+    for bad in (0.0, -1.0):
+        with pytest.raises(ValueError, match='temperature must be > 0'):
+            build('faster_rcnn', test_cfg=dict(temperature=bad))
+
+
 def test_unsupported_settings_are_refused():
     model = build('faster_rcnn')
     frame, _ = model.adapter.frame_objects(

@@ -42,7 +42,7 @@ DEFAULT_ROI_EXTRACTOR = dict(
     featmap_strides=[8, 16, 32, 64])
 STOP_ON = ('predictions', 'embeds', 'scores')
 TEST_SCORES = ('last', 'mean')
-TEST_CFG_KEYS = ('delta', 'stop_on', 'max_stages', 'scores')  # the one home of each
+TEST_CFG_KEYS = ('delta', 'stop_on', 'max_stages', 'scores', 'temperature')  # one home each
 
 
 @MODELS.register_module()
@@ -106,8 +106,16 @@ class StepwiseGLAHead(BaseModule):
             'last', the last stage's, the paper's; 'mean', the mean of the base's and every
             stage's that ran, as Cascade R-CNN averages its stages' scores at test: the
             base's own confidence keeps a say, which gives back some of the stages' gain on
-            degraded frames for some on clean ones; see the study note). All can change
-            after training.
+            degraded frames for some on clean ones; see the study note), ``temperature``
+            (T: the reported logits are divided by it; 1.0, the paper's, leaves them; the
+            stop criterion reads the stages' own logits either way; with ``max_stages=0``
+            the base's logits stay as they are). The
+            stages are finetuned on the base's training videos, where the frozen base is far
+            more often right than on new videos, and learn to sharpen its class
+            probabilities; on new videos that sharpening ranks confidently wrong classes
+            high and drops low-scoring right ones below the detector's score threshold.
+            T > 1 softens the reported probabilities (the study report measures it on the
+            study datasets and on unseen ones). All can change after training.
     """
 
     def __init__(self,
@@ -186,6 +194,9 @@ class StepwiseGLAHead(BaseModule):
         if self.stop_on not in STOP_ON:
             raise ValueError(f'test_cfg.stop_on must be one of {STOP_ON}, got {self.stop_on!r}')
         self.max_stages = test_cfg.get('max_stages', None)
+        self.temperature = float(test_cfg.get('temperature', 1.0))
+        if not self.temperature > 0:
+            raise ValueError(f'test_cfg.temperature must be > 0, got {self.temperature}')
         self.test_scores = test_cfg.get('scores', 'last')
         if self.test_scores not in TEST_SCORES:
             raise ValueError(f'test_cfg.scores must be one of {TEST_SCORES}, '
@@ -330,12 +341,16 @@ class StepwiseGLAHead(BaseModule):
     def final_logits(self, frame: FrameObjects, outputs: List[dict]) -> Tensor:
         """(B, N, K) the logits a frame reports: the last stage's (``test_cfg.scores='last'``,
         the paper's), or the mean of the base's and every stage's that ran ('mean', Cascade
-        R-CNN's test-time average of its stages' classification scores)."""
+        R-CNN's test-time average of its stages' classification scores), divided by
+        ``test_cfg.temperature``; the base's own where no stage ran (``max_stages=0``: the
+        base detector's result)."""
         if not outputs:
             return frame.logits
         if self.test_scores == 'last':
-            return outputs[-1]['logits']
-        return torch.stack([frame.logits] + [o['logits'] for o in outputs]).mean(0)
+            logits = outputs[-1]['logits']
+        else:
+            logits = torch.stack([frame.logits] + [o['logits'] for o in outputs]).mean(0)
+        return logits if self.temperature == 1.0 else logits / self.temperature
 
     def matched(self, boxes_xyxy: Tensor, neighbour: NeighbourFrame, values: Tensor,
                 fallback: Tensor) -> Tensor:
