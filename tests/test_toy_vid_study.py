@@ -308,6 +308,25 @@ def test_memory_section_compares_the_memories_per_dataset_and_their_latency(tmp_
     assert report.memory_section(str(tmp_path), meta) == []
 
 
+def test_temperature_section_compares_the_shipped_scoring_with_t1_per_dataset(tmp_path):
+    runs = ['base', 'ssga4_all', 'ssga4_t1']
+    fake_runs(tmp_path, runs, {'base': 20.0, 'ssga4_all': 33.0, 'ssga4_t1': 32.0},
+              {'base': 41.0, 'ssga4_all': 42.0, 'ssga4_t1': 39.5}, {}, {})
+    fake_runs(tmp_path / 'data_seed1', runs, {'base': 22.0, 'ssga4_all': 35.0, 'ssga4_t1': 33.0},
+              {'base': 45.0, 'ssga4_all': 45.5, 'ssga4_t1': 44.5}, {}, {})
+    (tmp_path / 'test' / 'ssga4_all' / 'ssga_x.py').write_text(
+        "model = dict(ssga_head=dict(test_cfg=dict(delta=1.0, temperature=2.0)))\n")
+    meta = dict(datasets={'0': '.', '1': 'data_seed1'})
+    text = '\n'.join(report.temperature_section(str(tmp_path), meta))
+    assert 'divided by T = 2.0' in text  # read from the scoring's dumped config
+    # degraded shipped / T = 1 / difference, then clean, then all (40.0 each)
+    assert '| 0 | 33.0 | 32.0 | +1.0 | 42.0 | 39.5 | +2.5 | 40.0 | 40.0 | +0.0 |' in text
+    assert '| mean | 34.0 | 32.5 | +1.5 | 43.8 | 42.0 | +1.8 |' in text
+    assert 'degraded / clean per dataset: 0: 20.0 / 41.0; 1: 22.0 / 45.0.' in text
+    (tmp_path / 'data_seed1' / 'test' / 'ssga4_t1' / 'test.leaderboard.json').unlink()
+    assert report.temperature_section(str(tmp_path), meta) == []
+
+
 def test_make_study_parts_run_every_training_scoring_and_benchmark(tmp_path, monkeypatch):
     """`make study`'s parts end to end with the tools replaced by a recorder: every SELSA
     and DINO training, the memory variant on every dataset, and each benchmark once."""

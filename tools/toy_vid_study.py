@@ -130,15 +130,17 @@ def variant_config(name: str) -> str:
     """The config a trained variant's cfg-options apply to."""
     return VARIANTS[name][2] if len(VARIANTS[name]) > 2 else SSGA_CFG
 DELTAS = (0.9, 0.8, 0.7, 0.5)
-TEST_CFG = 'model.ssga_head.test_cfg'  # the one home of delta, max_stages, stop_on
+TEST_CFG = 'model.ssga_head.test_cfg'  # the one home of delta, max_stages, stop_on, ...
 
 
 PARTS = ('headline', 'memory', 'peers', 'ablations', 'detr', 'detr_datasets')
 # the headline rows, scored on every dataset: the base, +SSGA with every stage, at the
-# default delta, and without any past frame
+# default delta, and without any past frame; and +SSGA scored with the paper's temperature 1
 HEADLINE = (('base', 'base', [], 'val'), ('ssga4_all', 'ssga4', [f'{TEST_CFG}.delta=1.0'], 'val'),
             ('ssga4_d0.9', 'ssga4', [f'{TEST_CFG}.delta=0.9'], 'val'),
-            ('ssga4_single', 'ssga4', [f'{TEST_CFG}.delta=1.0'], 'single'))
+            ('ssga4_single', 'ssga4', [f'{TEST_CFG}.delta=1.0'], 'single'),
+            ('ssga4_t1', 'ssga4', [f'{TEST_CFG}.delta=1.0', f'{TEST_CFG}.temperature=1.0'],
+             'val'))
 
 
 # part 'memory', on every dataset: the shipped memory against re-embedding every B_0

@@ -224,23 +224,19 @@ def datasets_section(study_dir: str, meta: dict) -> tuple:
 MEMORY_COLUMNS = (('AP50 degraded', 'degraded'), ('AP50 clean', 'clean'), ('AP50 all', 'all'))
 
 
-def memory_section(study_dir: str, meta: dict) -> list:
-    """Section "The memory" (part ``memory``): on every dataset, the shipped memory (each
-    proposal with its base embedding, and the best objects' B_0 re-embedded) against every
-    B_0 re-embedded (``memory_regressed``), and both timed over the base; empty for a study
-    without those runs."""
-    dirs = dataset_dirs(study_dir, meta)
-    if not all(osp.exists(osp.join(d, 'test', 'memory_regressed_all', 'test.leaderboard.json'))
-               for d in dirs.values()):
-        return []
+def versus_table(dirs: Dict[str, str], other: str, label: str,
+                 shipped: str = 'ssga4_all') -> tuple:
+    """(header, rows): per dataset, AP50 of the ``shipped`` run and of the ``other`` run
+    (``label``) and their difference on degraded, clean and all frames, then the mean and,
+    over several datasets, the spread of the difference."""
     numbers = {}
     for seed, d in dirs.items():
         runs = Runs(d)
-        numbers[seed] = {key: (runs.metric('ssga4_all', 'bbox_mAP_50', key),
-                               runs.metric('memory_regressed_all', 'bbox_mAP_50', key))
+        numbers[seed] = {key: (runs.metric(shipped, 'bbox_mAP_50', key),
+                               runs.metric(other, 'bbox_mAP_50', key))
                          for _, key in MEMORY_COLUMNS}
-    header = ['data seed'] + [f'{label}: {who}' for label, _ in MEMORY_COLUMNS
-                              for who in ('shipped', 'every B_0', 'shipped - every B_0')]
+    header = ['data seed'] + [f'{column}: {who}' for column, _ in MEMORY_COLUMNS
+                              for who in ('shipped', label, f'shipped - {label}')]
     rows = [[seed] + [v for _, key in MEMORY_COLUMNS
                       for v in (n[key][0], n[key][1], f'{n[key][0] - n[key][1]:+.1f}')]
             for seed, n in numbers.items()]
@@ -252,6 +248,41 @@ def memory_section(study_dir: str, meta: dict) -> list:
     if len(numbers) > 1:
         rows.append(['std of the difference'] + [v for _, key in MEMORY_COLUMNS
                                                  for v in ('', '', f'{diffs[key][1]:.1f}')])
+    return header, rows
+
+
+def temperature_section(study_dir: str, meta: dict) -> list:
+    """Section "The scoring temperature": on every dataset, the shipped model scored as
+    its config says (its stages' logits divided by ``test_cfg.temperature``) against the
+    same model scored with T = 1, the paper's; empty for a study without those runs."""
+    dirs = dataset_dirs(study_dir, meta)
+    if not all(osp.exists(osp.join(d, 'test', 'ssga4_t1', 'test.leaderboard.json'))
+               for d in dirs.values()):
+        return []
+    header, rows = versus_table(dirs, 'ssga4_t1', 'T = 1')
+    temperature = scored_test_cfg(study_dir).get('temperature', 1.0)
+    bases = {seed: [Runs(d).metric('base', 'bbox_mAP_50', s) for s in ('degraded', 'clean')]
+             for seed, d in dirs.items()}
+    base_text = '; '.join(f'{seed}: {deg:.1f} / {clean:.1f}' for seed, (deg, clean)
+                          in bases.items())
+    return ['## The scoring temperature', '',
+            f'The shipped model reports its last stage\'s logits divided by T = {temperature} '
+            f'(`model.ssga_head.test_cfg.temperature`); "T = 1" scores the same model with '
+            f'the logits as they are (the paper\'s scoring). The stages and the stop are the '
+            f'same either way. Every stage, AP50 in percent; the base detector\'s AP50 '
+            f'degraded / clean per dataset: {base_text}.', '', table(header, rows), '']
+
+
+def memory_section(study_dir: str, meta: dict) -> list:
+    """Section "The memory" (part ``memory``): on every dataset, the shipped memory (each
+    proposal with its base embedding, and the best objects' B_0 re-embedded) against every
+    B_0 re-embedded (``memory_regressed``), and both timed over the base; empty for a study
+    without those runs."""
+    dirs = dataset_dirs(study_dir, meta)
+    if not all(osp.exists(osp.join(d, 'test', 'memory_regressed_all', 'test.leaderboard.json'))
+               for d in dirs.values()):
+        return []
+    header, rows = versus_table(dirs, 'memory_regressed_all', 'every B_0')
     objects, best = trained_memory_sizes(study_dir)
     out = ['## The memory: which boxes a frame leaves for the next ones', '',
            f'The shipped memory keeps each of a frame\'s {objects} proposals with the embedding '
@@ -274,17 +305,29 @@ def memory_section(study_dir: str, meta: dict) -> list:
     return out
 
 
+def dumped_model_cfg(study_dir: str, work_dir: str) -> dict:
+    """The ``model`` dict of the config mmengine dumped into ``work_dir`` (of a training or
+    a scoring, relative to the study), so that the report's prose follows the config the
+    run had; {} for a run without one."""
+    from glob import glob
+    dumped = sorted(glob(osp.join(study_dir, work_dir, '*.py')))
+    if not dumped:
+        return {}
+    from mmengine.config import Config
+    return Config.fromfile(dumped[0]).model.to_dict()
+
+
 def trained_memory_sizes(study_dir: str, model: str = 'ssga4') -> tuple:
     """(objects per frame, best objects re-embedded) of the two-stage adapter the trained
-    ``model`` ran with, from the config mmengine dumped into its work dir (so the prose
-    follows the config); ('N', 'K') for a run without one."""
-    from glob import glob
-    dumped = sorted(glob(osp.join(study_dir, model, '*.py')))
-    if not dumped:
-        return 'N', 'K'
-    from mmengine.config import Config
-    adapter = Config.fromfile(dumped[0]).model.get('adapter', {})
+    ``model`` ran with; ('N', 'K') for a run without a dumped config."""
+    adapter = dumped_model_cfg(study_dir, model).get('adapter', {})
     return adapter.get('num_objects', 'N'), adapter.get('reembed_objects', 'K')
+
+
+def scored_test_cfg(study_dir: str, run: str = 'ssga4_all') -> dict:
+    """The SSGA head's ``test_cfg`` the scoring ``run`` had ({} without a dump)."""
+    return dumped_model_cfg(study_dir, osp.join('test', run)).get('ssga_head', {}).get(
+        'test_cfg', {})
 
 
 def detr_section(runs: Runs, study_dir: str, meta: dict) -> list:
@@ -626,7 +669,8 @@ def write_report(study_dir: str) -> str:
         out += speed_section(bench)
 
     lines, stats = datasets_section(study_dir, meta)
-    out += (lines + memory_section(study_dir, meta) + detr_section(runs, study_dir, meta)
+    out += (lines + temperature_section(study_dir, meta) + memory_section(study_dir, meta)
+            + detr_section(runs, study_dir, meta)
             + detr_datasets_section(study_dir, meta))
     if not osp.exists(osp.join(runs.dir, 'test', 'ssga1_all', 'test.leaderboard.json')):
         out += ['The ablations (sections 2-6) were not part of this study (`--parts`; '
