@@ -52,7 +52,12 @@ model = dict(
         roi_source='matched',
         roi_extractor=None,
         ffn_ratio=2,
-        test_cfg=dict(delta=0.9, stop_on='scores', max_stages=None)))
+        # T = 2: the stages learn to sharpen the base's class probabilities on the training
+        # videos, where the frozen base is mostly right; on new videos that over-confidence
+        # cost AP on clean frames. Picked among 1.5, 2 and 3 on the three study datasets,
+        # then checked on generated datasets not used for the choice; the report's section
+        # "The scoring temperature" compares it with T = 1 (the paper's) on every dataset.
+        test_cfg=dict(delta=0.9, stop_on='scores', max_stages=None, temperature=2.0)))
 # The base detector's checkpoint (step 1); tools/run_toy_demo.sh passes it.
 load_from = None
 
