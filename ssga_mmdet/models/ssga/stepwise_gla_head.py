@@ -109,12 +109,11 @@ class StepwiseGLAHead(BaseModule):
             degraded frames for some on clean ones; see the study note), ``temperature``
             (T: the reported logits are divided by it; 1.0, the paper's, leaves them; the
             stop criterion reads the stages' own logits either way; with ``max_stages=0``
-            the base's logits stay as they are). The
-            stages are finetuned on the base's training videos, where the frozen base is far
-            more often right than on new videos, and learn to sharpen its class
-            probabilities; on new videos that sharpening ranks confidently wrong classes
-            high and drops low-scoring right ones below the detector's score threshold.
-            T > 1 softens the reported probabilities (the study report measures it on the
+            the base's logits stay as they are). The stages are finetuned on the base's
+            training videos, where the frozen base is far more often right than on new
+            videos, and learn to sharpen its class probabilities; on new videos that
+            sharpening ranks confidently wrong classes high and drops low-scoring right ones
+            below the detector's score threshold. T > 1 softens the reported probabilities (the study report measures it on the
             study datasets and on unseen ones). It matters for softmax classifiers (R-CNN's,
             the toy SMCA-DETR's), where it reweighs each class against the others and
             background; sigmoid ones (DINO, Deformable DETR) score each class by a monotone
