@@ -135,6 +135,43 @@ def test_load_gts(tmp_path):
     assert list(summary) == ['all'] and summary['all']['base']['acc'] == 1.0
 
 
+def test_clean_frames_split_by_a_degraded_past(tmp_path):
+    """Video 1: clean, degraded, then four clean frames; video 2 starts clean after it. With
+    a memory of 2 frames, frames 2 and 3 of video 1 are clean with a degraded past (frame 1
+    among their previous two), frames 0, 4, 5 and video 2's are clean with a clean past; the
+    order of the json's images does not matter, video order does."""
+    flags = [False, True, False, False, False, False]
+    images = [dict(id=i + 1, video_id=1, frame_id=i, degraded=d) for i, d in enumerate(flags)]
+    images.append(dict(id=7, video_id=2, frame_id=0, degraded=False))
+    data = dict(categories=[dict(id=1, name='a')], videos=[dict(id=1), dict(id=2)],
+                images=images[::-1],
+                annotations=[dict(id=i, image_id=i, category_id=1, bbox=[10, 10, 20, 20])
+                             for i in range(1, 8)])
+    path = tmp_path / 'ann.json'
+    path.write_text(json.dumps(data))
+    gts, _, has_degraded = sd.load_gts(str(path), past_frames=2)
+    assert has_degraded
+    assert [gts[i]['degraded_past'] for i in range(1, 8)] == [
+        False, False, True, True, False, False, False]
+    assert all(g['degraded_past'] is None for g in sd.load_gts(str(path))[0].values())
+    # the base finds every GT; the stage loses the GT class on frames 3 and 4 (ids) only
+    good, bad = [[.9]], [[.01]]
+    records = [record(i, probs=[good, bad if i in (3, 4) else good],
+                      boxes=[[GT_BOX], [GT_BOX]]) for i in range(1, 8)]
+    summary = sd.summarize(records, gts, 1, tuple(sd.SPLITS))
+    assert list(summary) == list(sd.SPLITS)
+    assert summary['clean, degraded past']['s1']['num_frames'] == 2
+    assert summary['clean, degraded past']['s1']['acc'] == 1.0  # one class: argmax is it
+    assert summary['clean, degraded past']['s1']['ap50'] == 0.0  # below the score threshold
+    assert summary['clean, clean past']['s1']['num_frames'] == 4
+    assert summary['clean, clean past']['s1']['ap50'] == pytest.approx(1.0)
+    assert summary['clean']['s1']['ap50'] == pytest.approx(4 / 6)
+    assert summary['degraded']['s1']['num_frames'] == 1
+    # without a memory length the two splits have no frame and are left out
+    assert list(sd.summarize(records, sd.load_gts(str(path))[0], 1, tuple(sd.SPLITS))) == [
+        'all', 'degraded', 'clean']
+
+
 def test_record_video_runs_every_stage():
     from tests.test_two_stage_adapter import build, frame_sample
     model = build('faster_rcnn', num_stages=2).eval()

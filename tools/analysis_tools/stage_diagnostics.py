@@ -13,7 +13,11 @@ softmax with background last for two-stage heads, sigmoid for DETR-family ones) 
 frame's objects. Objects are labelled once, by their base box B_0 against the GT of the
 annotation json: foreground (IoU >= 0.5 with a GT box, its class) or background (IoU < 0.3
 with every GT); so every stage is judged on the same objects. Per stage, split into
-all / degraded / clean frames (the json's boolean ``degraded`` per image):
+all / degraded / clean frames (the json's boolean ``degraded`` per image), and the clean
+frames once more by their past: ``clean, clean past`` (none of the frames the model's memory
+holds for it, the previous ``memory.capacity`` of its video, is degraded) and ``clean,
+degraded past`` (at least one is: the stages then read a degraded neighbour for a sharp
+current frame):
 
 - acc, p_gt: class accuracy (argmax over the foreground classes == GT class) and mean
   probability of the GT class over the foreground objects: the class split;
@@ -49,6 +53,15 @@ from mmengine.utils import ProgressBar
 
 FG_IOU, BG_IOU = 0.5, 0.3
 SCORE_THR, NMS_IOU, MATCH_IOU = 0.05, 0.5, 0.5
+# which frames a split keeps, from a frame's ground truth (``load_gts``)
+SPLITS = {
+    'all': lambda gt: True,
+    'degraded': lambda gt: gt['degraded'] is True,
+    'clean': lambda gt: gt['degraded'] is False,
+    'clean, clean past': lambda gt: gt['degraded'] is False and gt.get('degraded_past') is False,
+    'clean, degraded past': lambda gt: (gt['degraded'] is False
+                                        and gt.get('degraded_past') is True),
+}
 AP_NOTE = ('AP50* is a diagnostic: per class scores > 0.05, NMS 0.5, greedy matching at IoU '
            '0.5, AP = sum(precision at TPs) / #GT, mean over classes with GT; not COCO\'s '
            'interpolated AP: compare stages with each other only')
@@ -98,10 +111,15 @@ def record_video(model, frames: Iterable[Tuple[torch.Tensor, object]],
 
 
 # ---------------------------------------------------------------------------- ground truth
-def load_gts(ann_file: str) -> Tuple[Dict[int, dict], List[str], bool]:
-    """img_id -> dict(boxes (G, 4) x1y1x2y2, labels (G,), degraded (bool or None)) from a
-    COCO-VID json (category ids -> class indices in sorted id order; crowd boxes dropped);
-    also the class names and whether every image carries a boolean ``degraded``."""
+def load_gts(ann_file: str,
+             past_frames: int = 0) -> Tuple[Dict[int, dict], List[str], bool]:
+    """img_id -> dict(boxes (G, 4) x1y1x2y2, labels (G,), degraded (bool or None),
+    degraded_past) from a COCO-VID json (category ids -> class indices in sorted id order;
+    crowd boxes dropped); also the class names and whether every image carries a boolean
+    ``degraded``. ``degraded_past``: whether one of the ``past_frames`` images of the same video
+    before this one (in frame order: what the frame memory holds when every frame is run) is
+    degraded, False at a video's start; None with ``past_frames`` 0 or without ``degraded``
+    on every image."""
     with open(ann_file) as f:
         data = json.load(f)
     cats = sorted(data['categories'], key=lambda c: c['id'])
@@ -122,6 +140,16 @@ def load_gts(ann_file: str) -> Tuple[Dict[int, dict], List[str], bool]:
     for gt in gts.values():
         gt['boxes'] = np.asarray(gt['boxes'], dtype=np.float64).reshape(-1, 4)
         gt['labels'] = np.asarray(gt['labels'], dtype=np.int64)
+        gt['degraded_past'] = None
+    if past_frames > 0 and has_degraded:
+        videos = {}
+        for img in data['images']:
+            videos.setdefault(img.get('video_id'), []).append(img)
+        for images in videos.values():  # the frames the memory holds: the previous ones run
+            images.sort(key=lambda img: img.get('frame_id', 0))
+            for i, img in enumerate(images):
+                gts[img['id']]['degraded_past'] = any(
+                    past['degraded'] for past in images[max(0, i - past_frames):i])
     return gts, [c['name'] for c in cats], has_degraded
 
 
@@ -194,9 +222,7 @@ def summarize(records: Sequence[dict], gts: Dict[object, dict], num_classes: int
     swap_names, swapped = objectness_swaps(records) if swaps else ([], records)
     splits = {}
     for split in split_names:
-        want = split == 'degraded'
-        keep = [i for i, r in enumerate(records)
-                if split == 'all' or gts[r['img_id']]['degraded'] is want]
+        keep = [i for i, r in enumerate(records) if SPLITS[split](gts[r['img_id']])]
         if keep:
             picked, other = [records[i] for i in keep], [swapped[i] for i in keep]
             splits[split] = {name: _stage_metrics(picked, gts, s, num_classes)
@@ -353,12 +379,11 @@ def main(argv=None):
     ann_file = resolve_ann_file(args.ann_file or dataset_cfg.ann_file, dataset_cfg.get('data_root'))
     if not osp.isfile(ann_file):
         raise SystemExit(f'annotation file not found: {ann_file}')
-    gts, classes, has_degraded = load_gts(ann_file)
+    model = load_model(cfg, args.checkpoint)
+    gts, classes, has_degraded = load_gts(ann_file, past_frames=model.memory.capacity)
     if not has_degraded:
         print_log(f'{ann_file}: not every image has a boolean "degraded"; only the "all" '
                   f'split is reported', logger='current', level=30)
-
-    model = load_model(cfg, args.checkpoint)
     dataloader = build_dataloader(cfg, ann_file, args.max_videos)
     records = run(model, dataloader, len(classes))
     missing = {r['img_id'] for r in records} - set(gts)
@@ -366,8 +391,7 @@ def main(argv=None):
         raise SystemExit(f'{len(missing)} recorded frames have no image in {ann_file}')
     softmax = model.adapter.cls_out_channels == len(classes) + 1  # background column last
     summary = summarize(records, gts, len(classes),
-                        ('all', 'degraded', 'clean') if has_degraded else ('all', ),
-                        swaps=softmax)
+                        tuple(SPLITS) if has_degraded else ('all', ), swaps=softmax)
     print(f'{args.config} | {args.checkpoint} | {ann_file} | '
           f'{len({r["video_id"] for r in records})} videos')
     print(format_table(summary))
