@@ -221,7 +221,8 @@ def datasets_section(study_dir: str, meta: dict) -> tuple:
                                                   for t, m, ok in checks]), ''], stats
 
 
-MEMORY_COLUMNS = (('AP50 degraded', 'degraded'), ('AP50 clean', 'clean'), ('AP50 all', 'all'))
+# the columns of versus_table (the temperature and memory sections)
+VERSUS_COLUMNS = (('AP50 degraded', 'degraded'), ('AP50 clean', 'clean'), ('AP50 all', 'all'))
 
 
 def versus_table(dirs: Dict[str, str], other: str, label: str,
@@ -234,19 +235,19 @@ def versus_table(dirs: Dict[str, str], other: str, label: str,
         runs = Runs(d)
         numbers[seed] = {key: (runs.metric(shipped, 'bbox_mAP_50', key),
                                runs.metric(other, 'bbox_mAP_50', key))
-                         for _, key in MEMORY_COLUMNS}
-    header = ['data seed'] + [f'{column}: {who}' for column, _ in MEMORY_COLUMNS
+                         for _, key in VERSUS_COLUMNS}
+    header = ['data seed'] + [f'{column}: {who}' for column, _ in VERSUS_COLUMNS
                               for who in ('shipped', label, f'shipped - {label}')]
-    rows = [[seed] + [v for _, key in MEMORY_COLUMNS
+    rows = [[seed] + [v for _, key in VERSUS_COLUMNS
                       for v in (n[key][0], n[key][1], f'{n[key][0] - n[key][1]:+.1f}')]
             for seed, n in numbers.items()]
     diffs = {key: mean_std([n[key][0] - n[key][1] for n in numbers.values()])
-             for _, key in MEMORY_COLUMNS}
-    rows.append(['mean'] + [v for _, key in MEMORY_COLUMNS for v in (
+             for _, key in VERSUS_COLUMNS}
+    rows.append(['mean'] + [v for _, key in VERSUS_COLUMNS for v in (
         mean_std([n[key][0] for n in numbers.values()])[0],
         mean_std([n[key][1] for n in numbers.values()])[0], f'{diffs[key][0]:+.1f}')])
     if len(numbers) > 1:
-        rows.append(['std of the difference'] + [v for _, key in MEMORY_COLUMNS
+        rows.append(['std of the difference'] + [v for _, key in VERSUS_COLUMNS
                                                  for v in ('', '', f'{diffs[key][1]:.1f}')])
     return header, rows
 

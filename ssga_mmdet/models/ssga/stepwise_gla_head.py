@@ -113,12 +113,12 @@ class StepwiseGLAHead(BaseModule):
             training videos, where the frozen base is far more often right than on new
             videos, and learn to sharpen its class probabilities; on new videos that
             sharpening ranks confidently wrong classes high and drops low-scoring right ones
-            below the detector's score threshold. T > 1 softens the reported probabilities (the study report measures it on the
-            study datasets and on unseen ones). It matters for softmax classifiers (R-CNN's,
-            the toy SMCA-DETR's), where it reweighs each class against the others and
-            background; sigmoid ones (DINO, Deformable DETR) score each class by a monotone
-            map of its own logit, so T reorders nothing there. All can change after
-            training.
+            below the detector's score threshold. T > 1 softens the reported probabilities
+            (the study report measures it on the study datasets and on unseen ones). It
+            matters for softmax classifiers (R-CNN's, the toy SMCA-DETR's), where it
+            reweighs each class against the others and background; sigmoid ones (DINO,
+            Deformable DETR) score each class by a monotone map of its own logit, so T
+            reorders nothing there. All can change after training.
     """
 
     def __init__(self,
