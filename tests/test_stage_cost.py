@@ -339,13 +339,25 @@ def test_benchmark_breakdown_names_every_part_and_both_bases(capsys):
         assert f'| {part[1]} | ' in table
     assert '| stage total | ' in table and f'on {device}' in table
 
-    def row_ms(label):  # the all-stages figure of the first table's row
+    def row(label):  # the all-stages ms and ops per frame of the first table's row
         line = next(line for line in table.splitlines() if line.startswith(f'| {label} |'))
-        return float(line.split('|')[-3])
+        cells = line.split('|')
+        return float(cells[-4]), float(cells[-2])
     # the head labels its parts only while a profiler records: they must reach the trace
-    assert row_ms('stage total') > 0 and row_ms('remember (memory entry)') > 0
-    own = row_ms("SSGA's own work: head + remember")
-    assert abs(own - row_ms('head (stages + stop)') - row_ms('remember (memory entry)')) <= 0.011
+    assert row('stage total')[0] > 0 and row('remember (memory entry)')[0] > 0
+    own = row("SSGA's own work: head + remember")
+    head, remember = row('head (stages + stop)'), row('remember (memory entry)')
+    assert abs(own[0] - head[0] - remember[0]) <= 0.011
+    # operators: every part of a stage dispatches some; the parts and the unlabelled rest
+    # add up to the stages, the stages fit in the head, and the base's frame has its own
+    parts = [row(label)[1] for _, label in tool.PARTS if label != 'RoI extraction'
+             and label != 'stop criterion']  # no RoI-reading features; delta 1 never stops
+    assert all(n > 0 for n in parts)
+    stage_ops = row('stage total')[1]
+    assert sum(parts) + row('other (in the stage, unlabelled)')[1] == pytest.approx(stage_ops,
+                                                                                 abs=1)
+    assert 0 < stage_ops <= head[1] and own[1] == pytest.approx(head[1] + remember[1], abs=1)
+    assert remember[1] > 0 and float(table.split(' ops/frame)')[0].split(', ')[-1]) > 0
 
 
 def test_parts_are_labelled_only_while_a_profiler_records():

@@ -75,6 +75,7 @@ PARTS = ((stage_labels.ROI_EXTRACTION, 'RoI extraction'),
 STAGE, HEAD, REMEMBER = stage_labels.STAGE, stage_labels.HEAD, stage_labels.REMEMBER
 FRAME = 'benchmark/frame'
 LABELS = {FRAME, HEAD, REMEMBER} | {label for label, _ in PARTS}
+OPS = 'ops'  # profile_parts' key prefix of operator counts
 
 
 def parse_args(argv=None):
@@ -237,7 +238,10 @@ def profile_parts(run: Callable[[dict], object], frames: List[dict], warmup: int
     """Run ``frames`` (the first ``warmup`` untimed) under torch.profiler; returns, in ms
     per profiled frame, the inclusive time of every labelled range: 'frame', 'head',
     'remember', and (stage, part) for each part of each stage. CPU time, or device time
-    of the kernels launched inside a range on CUDA."""
+    of the kernels launched inside a range on CUDA. Under ``(OPS, key)`` the same ranges'
+    operators per frame: the aten ops the Python code dispatches (not those an op calls
+    inside itself), each costing a few microseconds of CPU whatever its size, and on CUDA
+    about one kernel launch each."""
     activities = [torch.profiler.ProfilerActivity.CPU]
     if device.type == 'cuda':
         activities.append(torch.profiler.ProfilerActivity.CUDA)
@@ -252,50 +256,77 @@ def profile_parts(run: Callable[[dict], object], frames: List[dict], warmup: int
                     torch.cuda.synchronize(device)
     total = defaultdict(float)
     for event in prof.events():
-        name = event.name
-        if not (name.startswith(STAGE) or name in LABELS):
-            continue
-        us = (getattr(event, 'device_time_total', getattr(event, 'cuda_time_total', 0))
-              if device.type == 'cuda' else event.cpu_time_total)
-        if name.startswith(STAGE):
-            total[(int(name[len(STAGE):]), 'stage')] += us
-            continue
-        parent = event.cpu_parent
-        while parent is not None and not parent.name.startswith(STAGE):
-            parent = parent.cpu_parent
-        key = name if parent is None else (int(parent.name[len(STAGE):]), name)
-        total[key] += us
+        key = _range_key(event)
+        if key is not None:
+            us = (getattr(event, 'device_time_total', getattr(event, 'cuda_time_total', 0))
+                  if device.type == 'cuda' else event.cpu_time_total)
+            total[key] += us / 1e3
+        elif event.name.startswith('aten::') and not _is_op(event.cpu_parent):
+            parent = event.cpu_parent
+            while parent is not None:
+                ranged = _range_key(parent)
+                if ranged is not None:
+                    total[(OPS, ranged)] += 1
+                parent = parent.cpu_parent
     count = len(frames) - warmup
-    return {k: v / 1e3 / count for k, v in total.items()}
+    return {k: v / count for k, v in total.items()}
 
 
-def print_breakdown(parts: Dict, base_ms: float, num_stages: int, title: str,
+def _is_op(event) -> bool:
+    return event is not None and event.name.startswith('aten::')
+
+
+def _range_key(event):
+    """The ``profile_parts`` key of a labelled range: its label, or (stage, 'stage') for a
+    stage and (stage, label) for a part inside one; None for anything else."""
+    name = event.name
+    if name.startswith(STAGE):
+        return int(name[len(STAGE):]), 'stage'
+    if name not in LABELS:
+        return None
+    parent = event.cpu_parent
+    while parent is not None and not parent.name.startswith(STAGE):
+        parent = parent.cpu_parent
+    return name if parent is None else (int(parent.name[len(STAGE):]), name)
+
+
+def print_breakdown(parts: Dict, base: Dict, num_stages: int, title: str,
                     name: str) -> None:
-    """A table of ``profile_parts`` figures: a row per part, a column per stage, and the
-    all-stage total in ms and in % of ``base_ms``."""
+    """A table of ``profile_parts`` figures: a row per part, a column per stage, the
+    all-stage total in ms and in % of the ``base`` run's frame, and the operators it
+    dispatches per frame (``profile_parts``)."""
+    base_ms, base_ops = base[FRAME], base.get((OPS, FRAME), 0.0)
     stages = [s for s in range(1, num_stages + 1) if (s, 'stage') in parts]
     pct = (lambda ms: f'{100 * ms / base_ms:.1f}%') if base_ms > 0 else (lambda ms: '-')
     print(f'\n{title}, torch.profiler, ms per frame and % of the profiled base '
-          f'({base_ms:.2f} ms/frame) on {name}')
-    print('| part | ' + ' | '.join(f'stage {s}' for s in stages) + ' | all stages | % of base |')
-    print('|---|' + '---|' * (len(stages) + 2))
-    rows = [(label, [parts.get((s, key), 0.0) for s in stages]) for key, label in PARTS]
+          f'({base_ms:.2f} ms/frame, {base_ops:.0f} ops/frame) on {name}')
+    print('| part | ' + ' | '.join(f'stage {s}' for s in stages) +
+          ' | all stages | % of base | ops / frame |')
+    print('|---|' + '---|' * (len(stages) + 3))
+    rows = [(label, [parts.get((s, key), 0.0) for s in stages],
+             sum(parts.get((OPS, (s, key)), 0.0) for s in stages)) for key, label in PARTS]
     stage_ms = [parts[(s, 'stage')] for s in stages]
+    stage_ops = sum(parts.get((OPS, (s, 'stage')), 0.0) for s in stages)
     rows.append(('other (in the stage, unlabelled)',
-                 [t - sum(r[1][i] for r in rows) for i, t in enumerate(stage_ms)]))
-    rows.append(('stage total', stage_ms))
-    for label, values in rows:
+                 [t - sum(r[1][i] for r in rows) for i, t in enumerate(stage_ms)],
+                 stage_ops - sum(r[2] for r in rows)))
+    rows.append(('stage total', stage_ms, stage_ops))
+    for label, values, ops in rows:
         print(f'| {label} | ' + ' | '.join(f'{v:.2f}' for v in values) +
-              f' | {sum(values):.2f} | {pct(sum(values))} |')
-    head, remember, frame = parts.get(HEAD, 0.0), parts.get(REMEMBER, 0.0), parts[FRAME]
-    rest = frame - head - remember
+              f' | {sum(values):.2f} | {pct(sum(values))} | {ops:.0f} |')
+    frame = parts[FRAME]
+    head, remember = parts.get(HEAD, 0.0), parts.get(REMEMBER, 0.0)
+    ops = {key: parts.get((OPS, key), 0.0) for key in (HEAD, REMEMBER, FRAME)}
     # SSGA's own work against the base, free of the run-to-run noise of the base's part,
     # which the rest repeats (several % on a loaded CPU, more than a stage costs at R-50)
-    for label, ms in (('head (stages + stop)', head), ('remember (memory entry)', remember),
-                      ('SSGA\'s own work: head + remember', head + remember),
-                      ('rest: base detector, post-processing, memory', rest),
-                      ('SSGA frame', frame)):
-        print(f'| {label} | ' + ' | ' * len(stages) + f'{ms:.2f} | {pct(ms)} |')
+    for label, ms, n in (
+            ('head (stages + stop)', head, ops[HEAD]),
+            ('remember (memory entry)', remember, ops[REMEMBER]),
+            ('SSGA\'s own work: head + remember', head + remember, ops[HEAD] + ops[REMEMBER]),
+            ('rest: base detector, post-processing, memory', frame - head - remember,
+             ops[FRAME] - ops[HEAD] - ops[REMEMBER]),
+            ('SSGA frame', frame, ops[FRAME])):
+        print(f'| {label} | ' + ' | ' * len(stages) + f'{ms:.2f} | {pct(ms)} | {n:.0f} |')
 
 
 class Bench:
@@ -431,7 +462,7 @@ def breakdown(bench: Bench, name: str) -> None:
         bench.last_stages = []
         parts = profile_parts(bench.run_model, bench.frames, args.warmup, bench.device)
         used = bench.last_stages[args.warmup:]
-        print_breakdown(parts, base[FRAME], bench.head.num_stages,
+        print_breakdown(parts, base, bench.head.num_stages,
                         f'SSGA delta={delta:g} (mean stages {sum(used) / len(used):.2f}), '
                         f'parts against {base_label}', name)
 
