@@ -164,6 +164,26 @@ def test_update_model_zoo_writes_the_study_figures(checkout, tmp_path_factory):
     assert (selsa['FPS'], selsa['mean stages']) == ('3.0', '-')
 
 
+def test_a_study_on_other_seeds_becomes_its_own_docs_page(checkout, tmp_path_factory):
+    study, unseen = tmp_path_factory.mktemp('study'), tmp_path_factory.mktemp('unseen')
+    fake_study(study)
+    tool = load_tool('tools/misc/update_model_zoo.py')
+    tool.main(['--study', str(study), '--root', str(checkout)])
+    assert not (checkout / 'docs' / 'results_unseen.md').exists()  # only when asked
+    (unseen / 'study.json').write_text(json.dumps(dict(data_seeds=[17, 23])))
+    (unseen / 'report.md').write_text('# ToyVID study\n\n| base | 41.7 |\n![p](main_ap50.png)\n')
+    tool.main(['--study', str(study), '--root', str(checkout), '--unseen-study', str(unseen)])
+    page = (checkout / 'docs' / 'results_unseen.md').read_text()
+    assert page.splitlines()[0] == ('<!-- Written by tools/misc/update_model_zoo.py from the '
+                                    "ToyVID study's report.md (tools/toy_vid_study.py "
+                                    '--data-seeds 17 23); rerun it rather than editing. -->')
+    assert '| base | 41.7 |' in page and 'main_ap50.png' not in page
+    assert '| base | 55.5 |' in (checkout / 'docs' / 'results.md').read_text()  # unchanged
+    with pytest.raises(SystemExit, match='no report.md'):
+        tool.main(['--study', str(study), '--root', str(checkout),
+                   '--unseen-study', str(tmp_path_factory.mktemp('empty'))])
+
+
 def test_dino_rows_come_from_the_studys_detr_part(checkout, tmp_path_factory):
     study = tmp_path_factory.mktemp('study')
     dino = ('dino_base', 'dino_base_nms', 'dino_ssga4_seed0_d0.9', 'dino_ssga4_seed0_all')

@@ -4,7 +4,9 @@ study's outputs:
 
     python tools/misc/update_model_zoo.py [--study work_dirs/toy_study]
 
-It also copies the study's ``report.md`` into ``docs/results.md``, the results page.
+It also copies the study's ``report.md`` into ``docs/results.md``, the results page, and with
+``--unseen-study DIR`` the report of a study run on other data seeds (``tools/toy_vid_study.py
+--data-seeds ...``: datasets no setting was chosen on) into ``docs/results_unseen.md``.
 
 In a README only the text between ``<!-- model-zoo:KEY -->`` and ``<!-- /model-zoo:KEY -->``
 is rewritten (KEY: a dataset of ``DATASETS``). ToyVID figures are read from the study's
@@ -277,9 +279,10 @@ def metafile(folder: str, models: list, study: Study) -> dict:
     return {'Collections': [collection], 'Models': entries}
 
 
-def write_results_page(study: Study, path: str) -> bool:
-    """``docs/results.md``: the study's report (tables and text; its plots stay in the study
-    directory) under a header naming where it came from. False when there is no report."""
+def write_results_page(study: Study, path: str, source: str = 'make study') -> bool:
+    """A docs page: the study's report (tables and text; its plots stay in the study
+    directory) under a header naming where it came from (``source``, how it was run).
+    False when there is no report."""
     report = osp.join(study.path, 'report.md')
     if not osp.isfile(report):
         return False
@@ -287,8 +290,8 @@ def write_results_page(study: Study, path: str) -> bool:
         lines = [line for line in f.read().splitlines() if not line.startswith('![')]
     os.makedirs(osp.dirname(path), exist_ok=True)
     with open(path, 'w') as f:
-        f.write('<!-- Written by tools/misc/update_model_zoo.py from the ToyVID study\'s '
-                'report.md (make study); rerun it rather than editing. -->\n\n')
+        f.write(f'<!-- Written by tools/misc/update_model_zoo.py from the ToyVID study\'s '
+                f'report.md ({source}); rerun it rather than editing. -->\n\n')
         f.write('\n'.join(lines).rstrip() + '\n')
     return True
 
@@ -298,6 +301,9 @@ def main(argv=None):
     parser.add_argument('--study', default='work_dirs/toy_study',
                         help='the --work-dir of tools/toy_vid_study.py')
     parser.add_argument('--root', default=ROOT, help='the checkout whose configs/ to update')
+    parser.add_argument('--unseen-study',
+                        help='the --work-dir of a study run with other --data-seeds: its '
+                             'report becomes docs/results_unseen.md')
     args = parser.parse_args(argv)
     study = Study(args.study)
     for folder in COLLECTIONS:
@@ -307,6 +313,13 @@ def main(argv=None):
     page = osp.join(args.root, 'docs', 'results.md')
     if write_results_page(study, page):
         print(f'updated {page} from {osp.join(args.study, "report.md")}')
+    if args.unseen_study:
+        unseen = Study(args.unseen_study)
+        seeds = ' '.join(str(s) for s in (unseen.meta or {}).get('data_seeds', [])) or '?'
+        page = osp.join(args.root, 'docs', 'results_unseen.md')
+        if not write_results_page(unseen, page, f'tools/toy_vid_study.py --data-seeds {seeds}'):
+            raise SystemExit(f'--unseen-study: no report.md in {args.unseen_study}')
+        print(f'updated {page} from {osp.join(args.unseen_study, "report.md")}')
 
 
 if __name__ == '__main__':
