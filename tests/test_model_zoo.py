@@ -170,6 +170,7 @@ def test_a_study_on_other_seeds_becomes_its_own_docs_page(checkout, tmp_path_fac
     tool = load_tool('tools/misc/update_model_zoo.py')
     tool.main(['--study', str(study), '--root', str(checkout)])
     assert not (checkout / 'docs' / 'results_unseen.md').exists()  # only when asked
+    assert 'results_unseen' not in (checkout / 'configs/ssga/README.md').read_text()
     (unseen / 'study.json').write_text(json.dumps(dict(data_seeds=[17, 23])))
     (unseen / 'report.md').write_text('# ToyVID study\n\n| base | 41.7 |\n![p](main_ap50.png)\n')
     tool.main(['--study', str(study), '--root', str(checkout), '--unseen-study', str(unseen)])
@@ -179,6 +180,8 @@ def test_a_study_on_other_seeds_becomes_its_own_docs_page(checkout, tmp_path_fac
                                     '--data-seeds 17 23); rerun it rather than editing. -->')
     assert '| base | 41.7 |' in page and 'main_ap50.png' not in page
     assert '| base | 55.5 |' in (checkout / 'docs' / 'results.md').read_text()  # unchanged
+    assert '[docs/results_unseen.md](../../docs/results_unseen.md)' in (
+        checkout / 'configs/ssga/README.md').read_text()  # the model zoo points to it
     with pytest.raises(SystemExit, match='no report.md'):
         tool.main(['--study', str(study), '--root', str(checkout),
                    '--unseen-study', str(tmp_path_factory.mktemp('empty'))])

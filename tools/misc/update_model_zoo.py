@@ -176,9 +176,10 @@ def link(config: str, folder: str) -> str:
     return f'[config]({rel})'
 
 
-def toyvid_table(models: list, folder: str, study: Study) -> str:
+def toyvid_table(models: list, folder: str, study: Study, unseen: bool = False) -> str:
     """One row per study run of a studied config; a config without figures gets one row
-    that says why, its metric cells left empty."""
+    that says why, its metric cells left empty. ``unseen``: docs/results_unseen.md exists
+    (the table points to it)."""
     header = (['model', 'schedule'] + [m[0] for m in METRICS] +
               ['mean stages', 'FPS', 'config'])
     rows, measured, unstudied = [], False, False
@@ -209,7 +210,9 @@ def toyvid_table(models: list, folder: str, study: Study) -> str:
         seeds = study.meta.get('data_seeds') or [0]
         out += ['', f'These rows are one generated dataset (ToyVID seed {seeds[0]}); the '
                 f'headline on every dataset the study generated ({len(seeds)}), with its mean '
-                f'and spread, is in [docs/results.md](../../docs/results.md).']
+                f'and spread, is in [docs/results.md](../../docs/results.md)'
+                + ('; the same headline on data seeds no setting was chosen on, in '
+                   '[docs/results_unseen.md](../../docs/results_unseen.md).' if unseen else '.')]
     if unstudied:
         out += ['', 'A config outside `make study` is measured with `tools/train.py` and '
                 '`tools/test.py` on ToyVID.']
@@ -241,11 +244,12 @@ def update_folder(root: str, folder: str, study: Study) -> None:
     if not osp.isfile(readme):
         raise FileNotFoundError(f'{readme} missing (the model-zoo page of configs/{folder})')
     text = open(readme).read()
+    unseen = osp.isfile(osp.join(root, 'docs', 'results_unseen.md'))
     for key in DATASETS:
         chosen = [m for m in models if m['dataset'] == key]
         marked = f'<!-- model-zoo:{key} -->' in text
         if chosen or marked:
-            body = (toyvid_table(chosen, folder, study) if key == 'toyvid'
+            body = (toyvid_table(chosen, folder, study, unseen) if key == 'toyvid'
                     else other_table(chosen, folder))
             text = replace_block(text, key, body, readme)
     with open(readme, 'w') as f:
@@ -306,20 +310,20 @@ def main(argv=None):
                              'report becomes docs/results_unseen.md')
     args = parser.parse_args(argv)
     study = Study(args.study)
-    for folder in COLLECTIONS:
-        update_folder(args.root, folder, study)
-        print(f'updated configs/{folder}/README.md and metafile.yml'
-              + ('' if study.meta else f' (no study in {args.study}: ToyVID not measured)'))
     page = osp.join(args.root, 'docs', 'results.md')
     if write_results_page(study, page):
         print(f'updated {page} from {osp.join(args.study, "report.md")}')
-    if args.unseen_study:
+    if args.unseen_study:  # before the folders: their tables point to the page
         unseen = Study(args.unseen_study)
         seeds = ' '.join(str(s) for s in (unseen.meta or {}).get('data_seeds', [])) or '?'
         page = osp.join(args.root, 'docs', 'results_unseen.md')
         if not write_results_page(unseen, page, f'tools/toy_vid_study.py --data-seeds {seeds}'):
             raise SystemExit(f'--unseen-study: no report.md in {args.unseen_study}')
         print(f'updated {page} from {osp.join(args.unseen_study, "report.md")}')
+    for folder in COLLECTIONS:
+        update_folder(args.root, folder, study)
+        print(f'updated configs/{folder}/README.md and metafile.yml'
+              + ('' if study.meta else f' (no study in {args.study}: ToyVID not measured)'))
 
 
 if __name__ == '__main__':
