@@ -205,7 +205,9 @@ def leave_step_outputs(name: str, cmd: list) -> None:
         ann = Path(cmd[2]) / 'annotations'
         ann.mkdir(parents=True)
         (ann / 'toy_vid_val.json').write_text(json.dumps(dict(
-            info=dict(seed=int(cmd[cmd.index('--seed') + 1])), images=[], videos=[])))
+            info=dict(seed=int(cmd[cmd.index('--seed') + 1]),
+                      num_frames=int(cmd[cmd.index('--num-frames') + 1])),
+            images=[], videos=[])))
 
 
 @pytest.mark.parametrize('jobs', ['1', '2'])
@@ -226,13 +228,15 @@ def test_study_plan_trains_each_base_once_before_its_variants(tmp_path, monkeypa
 
     monkeypatch.setattr(study.Study, 'run', fake_run)
     args = study.parse_args(['--work-dir', str(tmp_path / 'w'), '--data', str(tmp_path / 'd'),
-                             '--data-seeds', '3', '4', '--parts', 'headline', '--jobs', jobs])
+                             '--data-seeds', '3', '4', '--num-frames', '20', '12',
+                             '--parts', 'headline', '--jobs', jobs])
     study.main(args)
     trainings = [(s, n) for s, n, _ in calls if n.startswith('train_')]
     if jobs == '1':  # one worker runs the jobs in the order they were submitted
         assert trainings[:2] == [(3, 'train_base'), (4, 'train_base')]  # no chain waits
-    seeds = {(s, c[c.index('--seed') + 1], c[2]) for s, n, c in calls if n == 'make_toy_vid'}
-    assert seeds == {(3, '3', str(tmp_path / 'd')), (4, '4', str(tmp_path / 'd_seed4'))}
+    seeds = {(s, c[c.index('--seed') + 1], c[c.index('--num-frames') + 1], c[2])
+             for s, n, c in calls if n == 'make_toy_vid'}
+    assert seeds == {(3, '3', '20', str(tmp_path / 'd')), (4, '4', '12', str(tmp_path / 'd_seed4'))}
     for seed in (3, 4):
         names = [n for s, n, _ in calls if s == seed]
         assert names.count('train_base') == 1 and names.count('train_ssga4') == 1
@@ -243,6 +247,8 @@ def test_study_plan_trains_each_base_once_before_its_variants(tmp_path, monkeypa
     assert f'load_from={tmp_path}/w/data_seed4/base/ckpt.pth' in ssga
     meta = json.loads((tmp_path / 'w' / 'study.json').read_text())
     assert meta['datasets'] == {'3': '.', '4': 'data_seed4'} and meta['parts'] == ['headline']
+    assert meta['num_frames'] == {'3': 20, '4': 12}
+    assert '| 4 (12-frame videos) |' in (tmp_path / 'w' / 'report.md').read_text()
     assert used_threads['train_base'] == 1  # two bases train at once, one per worker (or
     # one worker for both)
     finetune = used_threads['train_ssga4']
@@ -363,10 +369,42 @@ def test_data_or_work_dir_of_another_seed_is_refused(tmp_path):
         one = study.Study(str(tmp_path / 'w'), str(tmp_path / 'd'), 5, ['headline'])
         with pytest.raises(ValueError, match=f'toy_vid_val.json: {says}.*data seed 5'):
             one.prepare_data()
+    (ann / 'toy_vid_val.json').write_text(json.dumps(dict(
+        info=dict(seed=5, num_frames=20), images=[], videos=[])))
+    longer = study.Study(str(tmp_path / 'w'), str(tmp_path / 'd'), 5, ['headline'], num_frames=30)
+    with pytest.raises(ValueError, match='toy_vid_val.json: ToyVID of 20 frames a video, the '
+                                         'study asks for 30'):
+        longer.prepare_data()
     (tmp_path / 'w' / 'study.json').write_text(json.dumps(dict(data_seeds=[0, 1, 2])))
     study.check_work_dir(str(tmp_path / 'w'), 0)
     with pytest.raises(ValueError, match='holds the runs of data seed 0'):
         study.check_work_dir(str(tmp_path / 'w'), 5)
+    # a study that recorded no length ran the generator's: a seed of it at another length,
+    # or at a length it recorded otherwise, would reuse runs on other videos
+    study.check_work_dir(str(tmp_path / 'w'), 0, {0: 20, 1: 20, 7: 12})  # 7: a new seed
+    with pytest.raises(ValueError, match='data seed 1 on videos of 20 frames.*12 frames'):
+        study.check_work_dir(str(tmp_path / 'w'), 0, {0: 20, 1: 12})
+    (tmp_path / 'w' / 'study.json').write_text(json.dumps(dict(
+        data_seeds=[0, 1], num_frames={'0': 20, '1': 30})))
+    study.check_work_dir(str(tmp_path / 'w'), 0, {0: 20, 1: 30})
+    with pytest.raises(ValueError, match='data seed 1 on videos of 30 frames'):
+        study.check_work_dir(str(tmp_path / 'w'), 0, {1: 20})
+
+
+def test_video_lengths_one_for_every_dataset_or_one_per_seed():
+    """--num-frames: the generator's default length unless given, one length for all data
+    seeds or one per seed, and nothing else."""
+    import inspect
+    from ssga_mmdet.toy_vid import make_toy_vid
+    default = inspect.signature(make_toy_vid).parameters['num_frames'].default
+    assert study.DEFAULT_NUM_FRAMES == default
+    assert study.parse_args(['--data-seeds', '3', '4']).num_frames == [default] * 2
+    assert study.parse_args(['--data-seeds', '3', '4', '--num-frames', '12']).num_frames == [12, 12]
+    assert study.parse_args(['--data-seeds', '3', '4', '--num-frames', '12', '30']).num_frames == [
+        12, 30]
+    for bad in (['12', '30', '16'], ['0']):
+        with pytest.raises(SystemExit):
+            study.parse_args(['--data-seeds', '3', '4', '--num-frames', *bad])
 
 
 def test_a_single_dataset_trains_its_base_on_every_worker_core(tmp_path, monkeypatch):

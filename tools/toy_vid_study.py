@@ -2,8 +2,8 @@
 do the paper's ablations hold at small scale? One command, fixed seeds:
 
     python tools/toy_vid_study.py [--work-dir work_dirs/toy_study] [--data data/toy_vid]
-        [--data-seeds 0 1 2] [--parts headline memory peers ablations detr detr_datasets]
-        [--jobs 2]
+        [--data-seeds 0 1 2] [--num-frames 20 [20 20]]
+        [--parts headline memory peers ablations detr detr_datasets] [--jobs 2]
     make study          # the headline and the memory on datasets 0, 1 and 2; peers and DINO
                         # on dataset 0
     make study-full     # every part (the ablations too) on dataset 0, the headline and
@@ -12,9 +12,11 @@ do the paper's ablations hold at small scale? One command, fixed seeds:
                         # without past frames, the benchmark)
 
 Dataset ``s`` is ToyVID generated with seed ``s`` (``--data`` for the first one, ``--data`` +
-``_seed<s>`` for the others); each has its own base training and SSGA finetune, so the
-headline rows come with their spread over datasets. The ablations, peers and the DETR-family
-base run on the first dataset only, and the report says so. For each dataset the study
+``_seed<s>`` for the others) and ``--num-frames`` frames a video (one length for all, or one
+per data seed: the generator's 20 unless given); each has its own base training and SSGA
+finetune, so the headline rows come with their spread over datasets. The ablations, peers
+and the DETR-family base run on the first dataset only, and the report says so. For each
+dataset the study
 
 1. generates ToyVID unless its folder holds it;
 2. trains the single-frame base detector once (step 1 of the two-step recipe);
@@ -61,6 +63,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 
 ROOT = osp.dirname(osp.dirname(osp.abspath(__file__)))
+DEFAULT_NUM_FRAMES = 20  # make_toy_vid's own default (a test keeps them equal)
 BASE_CFG = 'configs/toy/faster-rcnn_r18-tiny_fpn_1xb8-4e_toyvid.py'
 # The base trains with mmdet's RoI extractor computed by the plugin's gather (same features
 # and gradients, its training about 1.6x faster on the CPU); it is scored and timed as its
@@ -172,8 +175,9 @@ class Study:
     """One dataset's runs: ToyVID of ``data_seed`` in ``data``, outputs in ``out``."""
 
     def __init__(self, out: str, data: str, data_seed: int, parts=PARTS, base_threads=1,
-                 variant_threads=1, detr_seeds=None):
+                 variant_threads=1, detr_seeds=None, num_frames: int = DEFAULT_NUM_FRAMES):
         self.out = osp.abspath(out)
+        self.num_frames = num_frames  # of each generated video
         self.base_threads = base_threads  # a base alone in the pool may use every worker's core
         # so may the finetune of a study that trains one model only (the headline on one
         # dataset), and its scorings then run side by side
@@ -304,7 +308,8 @@ class Study:
         val = f'{self.data}/annotations/toy_vid_val.json'
         if not osp.exists(val):
             self.run('make_toy_vid', [self.py, 'tools/dataset_converters/make_toy_vid.py',
-                                      self.data, '--seed', str(self.data_seed)], 2)
+                                      self.data, '--seed', str(self.data_seed),
+                                      '--num-frames', str(self.num_frames)], 2)
         with open(val) as f:
             made = json.load(f).get('info', {})
         if made.get('seed') != self.data_seed:
@@ -313,6 +318,10 @@ class Study:
             raise ValueError(f'{val}: ToyVID of {seed}, the study asks for data seed '
                              f'{self.data_seed}; give another --data (or delete the folder to '
                              f'generate it)')
+        if made.get('num_frames') != self.num_frames:
+            raise ValueError(f'{val}: ToyVID of {made.get("num_frames")} frames a video, the '
+                             f'study asks for {self.num_frames} (--num-frames); give another '
+                             f'--data (or delete the folder to generate it)')
         single = f'{self.data}/annotations/toy_vid_single.json'
         if not osp.exists(single):
             write_single_frame_videos(val, single)
@@ -352,17 +361,27 @@ class Study:
         self.benchmark('benchmark', SSGA_CFG, 'ssga4', ['1.0', *map(str, DELTAS), '-1.0'])
 
 
-def check_work_dir(work_dir: str, first_seed: int) -> None:
-    """Refuse a work dir whose first dataset's runs (its top level) are of another seed: the
-    study would reuse them as this dataset's."""
+def check_work_dir(work_dir: str, first_seed: int, num_frames: dict = None) -> None:
+    """Refuse a work dir whose first dataset's runs (its top level) are of another seed, or
+    whose runs of an asked seed (``num_frames``: seed -> frames a video) are of another video
+    length: the study would reuse them as this dataset's."""
     path = osp.join(work_dir, 'study.json')
     if not osp.exists(path):
         return
     with open(path) as f:
-        seeds = json.load(f).get('data_seeds') or [0]
+        meta = json.load(f)
+    seeds = meta.get('data_seeds') or [0]
     if seeds[0] != first_seed:
         raise ValueError(f'{work_dir} holds the runs of data seed {seeds[0]} (study.json); '
                          f'data seed {first_seed} first needs another --work-dir')
+    ran = {str(seed): n for seed, n in (meta.get('num_frames') or {}).items()}
+    for seed, frames in (num_frames or {}).items():
+        # a study that recorded no length ran the generator's default
+        before = ran.get(str(seed), DEFAULT_NUM_FRAMES) if str(seed) in map(str, seeds) else None
+        if before is not None and before != frames:
+            raise ValueError(f'{work_dir} holds the runs of data seed {seed} on videos of '
+                             f'{before} frames (study.json); {frames} frames need another '
+                             f'--work-dir')
 
 
 def main(args) -> None:
@@ -376,13 +395,14 @@ def main(args) -> None:
                  * len(args.data_seeds) + ('peers' in args.parts) + ('detr' in args.parts)
                  + detr_everywhere * len(others))
     variant_threads = max(1, args.jobs // trainings)
+    frames = dict(zip(args.data_seeds, args.num_frames))
     studies = [Study(args.work_dir, args.data, first, args.parts, base_threads,
-                     variant_threads)] + [
+                     variant_threads, num_frames=frames[first])] + [
         Study(osp.join(args.work_dir, f'data_seed{seed}'), f'{args.data}_seed{seed}', seed,
               ['headline'] + ['memory'] * ('memory' in args.parts) + ['detr'] * detr_everywhere,
               base_threads, variant_threads,
-              detr_seeds=DETR_FINETUNE_SEEDS[:1]) for seed in others]
-    check_work_dir(args.work_dir, first)
+              detr_seeds=DETR_FINETUNE_SEEDS[:1], num_frames=frames[seed]) for seed in others]
+    check_work_dir(args.work_dir, first, frames)
     for study in studies:
         study.prepare_data()
     with ThreadPoolExecutor(args.jobs) as pool:
@@ -415,6 +435,7 @@ def main(args) -> None:
                        detr_datasets=[str(st.data_seed) for st in studies
                                       if 'detr' in st.parts],
                        data_seeds=list(args.data_seeds),
+                       num_frames={str(st.data_seed): st.num_frames for st in studies},
                        datasets={str(st.data_seed): osp.relpath(st.out, main_study.out)
                                  for st in studies},
                        variants={k: dict(what=v[0], cfg_options=v[1],
@@ -560,6 +581,9 @@ def parse_args(argv=None):
                         'missing)')
     parser.add_argument('--data-seeds', type=int, nargs='+', default=[0, 1, 2],
                         help='ToyVID seeds: every part on the first, the headline on all')
+    parser.add_argument('--num-frames', type=int, nargs='+', default=[DEFAULT_NUM_FRAMES],
+                        help='frames a video of the generated datasets: one length for all, '
+                        'or one per data seed')
     parser.add_argument('--parts', nargs='+', choices=PARTS, default=list(PARTS),
                         help='what runs on the first dataset (the headline always does; '
                         'detr_datasets: DINO on every dataset)')
@@ -569,6 +593,13 @@ def parse_args(argv=None):
         parser.error('--jobs must be >= 1')
     if len(set(args.data_seeds)) != len(args.data_seeds):
         parser.error(f'--data-seeds repeats a seed: {args.data_seeds}')
+    if len(args.num_frames) == 1:
+        args.num_frames = args.num_frames * len(args.data_seeds)
+    if len(args.num_frames) != len(args.data_seeds):
+        parser.error(f'--num-frames gives {len(args.num_frames)} lengths for '
+                     f'{len(args.data_seeds)} data seeds: one for all, or one per seed')
+    if min(args.num_frames) < 1:
+        parser.error(f'--num-frames must be >= 1, got {args.num_frames}')
     # DINO on every dataset is DINO on the first one too
     args.parts = tuple(p for p in PARTS if p in args.parts or p == 'headline'
                        or (p == 'detr' and 'detr_datasets' in args.parts))

@@ -188,7 +188,9 @@ def datasets_section(study_dir: str, meta: dict) -> tuple:
     """The headline rows on every generated dataset, their mean and spread, and the targets
     that must hold on the mean and on each dataset: (report lines, {key: (mean, std)})."""
     dirs = dataset_dirs(study_dir, meta)
-    numbers = {seed: headline(Runs(d)) for seed, d in dirs.items()}
+    frames = meta.get('num_frames') or {}  # recorded since the study took --num-frames
+    numbers = {seed + (f' ({frames[seed]}-frame videos)' if seed in frames else ''):
+               headline(Runs(d)) for seed, d in dirs.items()}
     columns = HEADLINE_COLUMNS
     rows, stats = headline_table(numbers)
 

@@ -315,9 +315,14 @@ def main(argv=None):
         print(f'updated {page} from {osp.join(args.study, "report.md")}')
     if args.unseen_study:  # before the folders: their tables point to the page
         unseen = Study(args.unseen_study)
-        seeds = ' '.join(str(s) for s in (unseen.meta or {}).get('data_seeds', [])) or '?'
+        meta = unseen.meta or {}
+        seeds = ' '.join(str(s) for s in meta.get('data_seeds', [])) or '?'
+        source = f'tools/toy_vid_study.py --data-seeds {seeds}'
+        if meta.get('num_frames'):  # recorded since the study took --num-frames
+            source += ' --num-frames ' + ' '.join(
+                str(meta['num_frames'][str(s)]) for s in meta['data_seeds'])
         page = osp.join(args.root, 'docs', 'results_unseen.md')
-        if not write_results_page(unseen, page, f'tools/toy_vid_study.py --data-seeds {seeds}'):
+        if not write_results_page(unseen, page, source):
             raise SystemExit(f'--unseen-study: no report.md in {args.unseen_study}')
         print(f'updated {page} from {osp.join(args.unseen_study, "report.md")}')
     for folder in COLLECTIONS:
