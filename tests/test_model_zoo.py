@@ -182,11 +182,11 @@ def test_a_study_on_other_seeds_becomes_its_own_docs_page(checkout, tmp_path_fac
     assert '| base | 55.5 |' in (checkout / 'docs' / 'results.md').read_text()  # unchanged
     assert '[docs/results_unseen.md](../../docs/results_unseen.md)' in (
         checkout / 'configs/ssga/README.md').read_text()  # the model zoo points to it
-    # a study of other video lengths says which in the page's command
-    (unseen / 'study.json').write_text(json.dumps(dict(data_seeds=[17, 23],
-                                                       num_frames={'17': 20, '23': 12})))
+    # a study of other video lengths or training seeds says which in the page's command
+    (unseen / 'study.json').write_text(json.dumps(dict(
+        data_seeds=[17, 23], num_frames={'17': 20, '23': 12}, train_seeds=[0, 1])))
     tool.main(['--study', str(study), '--root', str(checkout), '--unseen-study', str(unseen)])
-    assert ('(tools/toy_vid_study.py --data-seeds 17 23 --num-frames 20 12)' in
+    assert ('(tools/toy_vid_study.py --data-seeds 17 23 --num-frames 20 12 --train-seeds 0 1)' in
             (checkout / 'docs' / 'results_unseen.md').read_text().splitlines()[0])
     with pytest.raises(SystemExit, match='no report.md'):
         tool.main(['--study', str(study), '--root', str(checkout),

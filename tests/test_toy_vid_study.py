@@ -3,6 +3,7 @@ ablation variants really change the trained model, and the report's figures and 
 verdicts are computed from the runs' own files (hand-made here)."""
 import argparse
 import json
+import os.path as osp
 import sys
 from pathlib import Path
 
@@ -175,6 +176,37 @@ def test_headline_over_datasets_reports_each_mean_spread_and_targets(tmp_path):
     assert '+4.0 (lowest +2.0)' in verdicts[0] and '+0.0 (lowest -1.0)' in verdicts[2]
 
 
+def test_training_seeds_give_rows_per_seed_and_the_targets_read_each_datasets_mean(tmp_path):
+    """With --train-seeds a dataset's trainings are repeated: a row per training, and its
+    "each dataset" target is judged on its mean over them, not on its luckiest or unluckiest
+    base."""
+    headline = [run for run, _, _, _ in study.HEADLINE]
+    # dataset 0: clean -2.0 with training seed 0, +1.0 with seed 1 (mean -0.5); dataset 1:
+    # +3.0 and +2.0; degraded +8 / +6 on 0, +5 / +7 on 1
+    for root, degraded, clean in (('.', 18.0, 38.0), ('train_seed1', 16.0, 41.0),
+                                  ('data_seed1', 15.0, 43.0),
+                                  ('data_seed1/train_seed1', 17.0, 42.0)):
+        fake_runs(tmp_path / root, headline, {'base': 10.0, 'ssga4_all': degraded,
+                                              'ssga4_single': 10.0},
+                  {'base': 40.0, 'ssga4_all': clean}, {}, {})
+    meta = dict(datasets={'0': '.', '1': 'data_seed1'}, train_seeds=[0, 1],
+                train_seed_dirs={'0': {'1': 'train_seed1'}, '1': {'1': 'data_seed1/train_seed1'}},
+                num_frames={'0': 20, '1': 12})
+    lines, stats = report.datasets_section(str(tmp_path), meta)
+    text = '\n'.join(lines)
+    per_run, per_dataset = text.split('Per dataset, the mean over its training seeds:')
+    for row in ('| 0 (20-frame videos) | 10.0 | 18.0 | +8.0 | -2.0 |',
+                '| 0 (20-frame videos), training seed 1 | 10.0 | 16.0 | +6.0 | +1.0 |',
+                '| 1 (12-frame videos), training seed 1 | 10.0 | 17.0 | +7.0 | +2.0 |'):
+        assert row in per_run
+    assert '| 0 (20-frame videos) | 10.0 | 17.0 | +7.0 | -0.5 |' in per_dataset
+    assert '| 1 (12-frame videos) | 10.0 | 16.0 | +6.0 | +2.5 |' in per_dataset
+    assert stats['gain_clean'][0] == pytest.approx(1.0)  # the mean of -0.5 and +2.5
+    clean = next(r for r in per_dataset.splitlines() if r.startswith('| +SSGA - base, AP50 clean'))
+    assert '+1.0 (lowest -0.5)' in clean and clean.rsplit('|', 2)[-2].strip() == 'yes'
+    assert 'training seeds 0, 1' in text
+
+
 def test_quick_study_report_has_the_headline_and_says_what_did_not_run(tmp_path):
     fake_runs(tmp_path, [run for run, _, _, _ in study.HEADLINE],
               {'base': 10.0, 'ssga4_all': 18.0}, {}, {}, {})
@@ -254,6 +286,44 @@ def test_study_plan_trains_each_base_once_before_its_variants(tmp_path, monkeypa
     finetune = used_threads['train_ssga4']
     assert meta['training_threads'] == {'base': 1, 'ssga4': finetune, 'data_seed4/base': 1,
                                         'data_seed4/ssga4': finetune}
+
+
+def test_further_training_seeds_train_and_score_the_headline_once_more(tmp_path, monkeypatch):
+    """--train-seeds 0 1: each dataset's base and finetune once more with randomness.seed=1,
+    in its own folder, the finetune on that seed's base; seed 0 keeps the configs' own seed
+    (its runs are the ones a study without the flag made)."""
+    calls = []
+
+    def fake_run(self, name, cmd, threads):
+        calls.append((self.out, name, cmd))
+        leave_step_outputs(name, cmd)
+        if name == 'report':
+            report.write_report(cmd[-1])
+
+    monkeypatch.setattr(study.Study, 'run', fake_run)
+    work = tmp_path / 'w'
+    study.main(study.parse_args(['--work-dir', str(work), '--data', str(tmp_path / 'd'),
+                                 '--data-seeds', '3', '4', '--train-seeds', '0', '1',
+                                 '--parts', 'headline', '--jobs', '2']))
+    trainings = {(osp.relpath(out, work), n): c for out, n, c in calls if n.startswith('train_')}
+    assert set(trainings) == {(d, f'train_{v}') for d in ('.', 'train_seed1', 'data_seed4',
+                                                          'data_seed4/train_seed1')
+                              for v in ('base', 'ssga4')}
+    for (folder, _), cmd in trainings.items():
+        assert ('randomness.seed=1' in cmd) == folder.endswith('train_seed1')
+    assert (f'load_from={work}/data_seed4/train_seed1/base/ckpt.pth'
+            in trainings[('data_seed4/train_seed1', 'train_ssga4')])
+    scored = {osp.relpath(out, work) for out, n, _ in calls if n == 'test_ssga4_all'}
+    assert scored == {'.', 'train_seed1', 'data_seed4', 'data_seed4/train_seed1'}
+    assert sum(n == 'make_toy_vid' for _, n, _ in calls) == 2  # one dataset, one folder
+    meta = json.loads((work / 'study.json').read_text())
+    assert meta['datasets'] == {'3': '.', '4': 'data_seed4'} and meta['train_seeds'] == [0, 1]
+    assert meta['train_seed_dirs'] == {'3': {'1': 'train_seed1'},
+                                       '4': {'1': 'data_seed4/train_seed1'}}
+    assert 'data_seed4/train_seed1/ssga4' in meta['training_threads']
+    assert '| 4 (20-frame videos), training seed 1 |' in (work / 'report.md').read_text()
+    with pytest.raises(SystemExit):
+        study.parse_args(['--train-seeds', '1'])  # seed 0's runs are every part's
 
 
 def test_memory_part_trains_and_scores_the_other_memory_on_every_dataset(tmp_path,

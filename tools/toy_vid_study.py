@@ -2,7 +2,7 @@
 do the paper's ablations hold at small scale? One command, fixed seeds:
 
     python tools/toy_vid_study.py [--work-dir work_dirs/toy_study] [--data data/toy_vid]
-        [--data-seeds 0 1 2] [--num-frames 20 [20 20]]
+        [--data-seeds 0 1 2] [--num-frames 20 [20 20]] [--train-seeds 0 [1 ...]]
         [--parts headline memory peers ablations detr detr_datasets] [--jobs 2]
     make study          # the headline and the memory on datasets 0, 1 and 2; peers and DINO
                         # on dataset 0
@@ -14,9 +14,12 @@ do the paper's ablations hold at small scale? One command, fixed seeds:
 Dataset ``s`` is ToyVID generated with seed ``s`` (``--data`` for the first one, ``--data`` +
 ``_seed<s>`` for the others) and ``--num-frames`` frames a video (one length for all, or one
 per data seed: the generator's 20 unless given); each has its own base training and SSGA
-finetune, so the headline rows come with their spread over datasets. The ablations, peers
-and the DETR-family base run on the first dataset only, and the report says so. For each
-dataset the study
+finetune, so the headline rows come with their spread over datasets; with ``--train-seeds``
+each dataset's base and finetune are trained once more per further training seed
+(``randomness.seed``, both trainings; 0 is the configs' own), headline only, in
+``<dataset dir>/train_seed<k>/``, so that a dataset's rows also come with the spread its
+training alone gives. The ablations, peers and the DETR-family base run on the first dataset
+only (training seed 0), and the report says so. For each dataset the study
 
 1. generates ToyVID unless its folder holds it;
 2. trains the single-frame base detector once (step 1 of the two-step recipe);
@@ -175,9 +178,12 @@ class Study:
     """One dataset's runs: ToyVID of ``data_seed`` in ``data``, outputs in ``out``."""
 
     def __init__(self, out: str, data: str, data_seed: int, parts=PARTS, base_threads=1,
-                 variant_threads=1, detr_seeds=None, num_frames: int = DEFAULT_NUM_FRAMES):
+                 variant_threads=1, detr_seeds=None, num_frames: int = DEFAULT_NUM_FRAMES,
+                 train_seed: int = 0):
         self.out = osp.abspath(out)
         self.num_frames = num_frames  # of each generated video
+        self.train_seed = train_seed  # of its base and every finetune; 0: the configs' own
+        self.seed_options = [f'randomness.seed={train_seed}'] if train_seed else []
         self.base_threads = base_threads  # a base alone in the pool may use every worker's core
         # so may the finetune of a study that trains one model only (the headline on one
         # dataset), and its scorings then run side by side
@@ -248,10 +254,10 @@ class Study:
 
     def _train(self, variant: str, threads: int) -> None:
         if variant == 'base':
-            self.train_config('base', BASE_CFG, BASE_TRAIN_OPTIONS, threads)
+            self.train_config('base', BASE_CFG, BASE_TRAIN_OPTIONS + self.seed_options, threads)
         else:
             self.train_config(variant, variant_config(variant), VARIANTS[variant][1] + [
-                f'load_from={self.checkpoint("base")}'], threads)
+                f'load_from={self.checkpoint("base")}'] + self.seed_options, threads)
 
     def test(self, run: str, variant: str, options: list, val: str, threads: int) -> None:
         if variant == 'base':
@@ -387,13 +393,15 @@ def check_work_dir(work_dir: str, first_seed: int, num_frames: dict = None) -> N
 def main(args) -> None:
     start = time.time()
     first, *others = args.data_seeds
-    # every variant waits for its dataset's base: with fewer datasets than workers the
-    # bases would train one thread each beside idle cores
-    base_threads = max(1, args.jobs // len(args.data_seeds))
     detr_everywhere = 'detr_datasets' in args.parts
+    # a base (and a headline finetune) per dataset and further training seed
+    replicas = len(args.data_seeds) * (len(args.train_seeds) - 1)
+    # every variant waits for its dataset's base: with fewer bases than workers they would
+    # train one thread each beside idle cores
+    base_threads = max(1, args.jobs // (len(args.data_seeds) + replicas))
     trainings = (len({run[1] for run in evaluations(args.parts)} - {'base'})
                  * len(args.data_seeds) + ('peers' in args.parts) + ('detr' in args.parts)
-                 + detr_everywhere * len(others))
+                 + detr_everywhere * len(others) + replicas)
     variant_threads = max(1, args.jobs // trainings)
     frames = dict(zip(args.data_seeds, args.num_frames))
     studies = [Study(args.work_dir, args.data, first, args.parts, base_threads,
@@ -402,6 +410,11 @@ def main(args) -> None:
               ['headline'] + ['memory'] * ('memory' in args.parts) + ['detr'] * detr_everywhere,
               base_threads, variant_threads,
               detr_seeds=DETR_FINETUNE_SEEDS[:1], num_frames=frames[seed]) for seed in others]
+    datasets = list(studies)  # training seed 0: every part asked
+    for k in args.train_seeds[1:]:
+        studies += [Study(osp.join(st.out, f'train_seed{k}'), st.data, st.data_seed,
+                          ['headline'], base_threads, variant_threads,
+                          num_frames=st.num_frames, train_seed=k) for st in datasets]
     check_work_dir(args.work_dir, first, frames)
     for study in studies:
         study.prepare_data()
@@ -420,7 +433,7 @@ def main(args) -> None:
         device = json.load(f)['device']  # what the models ran on (GPU or CPU)
 
     def step_name(st: Study, step: str) -> str:  # another dataset's steps by its folder
-        return step if st is main_study else f'data_seed{st.data_seed}/{step}'
+        return step if st is main_study else f'{osp.relpath(st.out, main_study.out)}/{step}'
 
     with open(osp.join(main_study.out, 'study.json'), 'w') as f:
         json.dump(dict(device=f'{device}; {os.cpu_count()} CPU cores', minutes=minutes,
@@ -437,12 +450,19 @@ def main(args) -> None:
                        data_seeds=list(args.data_seeds),
                        num_frames={str(st.data_seed): st.num_frames for st in studies},
                        datasets={str(st.data_seed): osp.relpath(st.out, main_study.out)
-                                 for st in studies},
+                                 for st in datasets},
+                       train_seeds=list(args.train_seeds),
+                       # data seed -> further training seed -> its runs' folder
+                       train_seed_dirs={str(d.data_seed): {
+                           str(st.train_seed): osp.relpath(st.out, main_study.out)
+                           for st in studies if st.train_seed and st.data_seed == d.data_seed}
+                           for d in datasets if len(args.train_seeds) > 1},
                        variants={k: dict(what=v[0], cfg_options=v[1],
                                          config=variant_config(k))
                                  for k, v in VARIANTS.items()},
                        seconds_per_step={k: v for st in studies for k, v in
-                                         ((f'seed{st.data_seed}/{n}', t)
+                                         ((f'seed{st.data_seed}/' + f'train_seed{st.train_seed}/'
+                                           * bool(st.train_seed) + n, t)
                                           for n, t in st.timings.items())}), f, indent=1)
     main_study.run('report', [main_study.py, 'tools/analysis_tools/toy_vid_report.py',
                               main_study.out], 1)
@@ -584,6 +604,10 @@ def parse_args(argv=None):
     parser.add_argument('--num-frames', type=int, nargs='+', default=[DEFAULT_NUM_FRAMES],
                         help='frames a video of the generated datasets: one length for all, '
                         'or one per data seed')
+    parser.add_argument('--train-seeds', type=int, nargs='+', default=[0],
+                        help='training seeds of every dataset\'s base and finetune (0, the '
+                        'configs\' own, first): each further one trains and scores the '
+                        'headline once more')
     parser.add_argument('--parts', nargs='+', choices=PARTS, default=list(PARTS),
                         help='what runs on the first dataset (the headline always does; '
                         'detr_datasets: DINO on every dataset)')
@@ -600,6 +624,9 @@ def parse_args(argv=None):
                      f'{len(args.data_seeds)} data seeds: one for all, or one per seed')
     if min(args.num_frames) < 1:
         parser.error(f'--num-frames must be >= 1, got {args.num_frames}')
+    if args.train_seeds[0] != 0 or len(set(args.train_seeds)) != len(args.train_seeds):
+        parser.error(f'--train-seeds must start with 0 (the configs\' own seed, every part\'s '
+                     f'runs) and repeat none, got {args.train_seeds}')
     # DINO on every dataset is DINO on the first one too
     args.parts = tuple(p for p in PARTS if p in args.parts or p == 'headline'
                        or (p == 'detr' and 'detr_datasets' in args.parts))

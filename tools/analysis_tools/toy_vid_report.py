@@ -186,16 +186,34 @@ def headline_table(numbers: Dict[str, dict]) -> tuple:
 
 def datasets_section(study_dir: str, meta: dict) -> tuple:
     """The headline rows on every generated dataset, their mean and spread, and the targets
-    that must hold on the mean and on each dataset: (report lines, {key: (mean, std)})."""
+    that must hold on the mean and on each dataset: (report lines, {key: (mean, std)}).
+    With several training seeds (``--train-seeds``) a row per dataset and seed, and the
+    targets read each dataset's mean over its seeds, so that one unlucky training of a
+    dataset's base does not pass for the dataset's own result."""
     dirs = dataset_dirs(study_dir, meta)
     frames = meta.get('num_frames') or {}  # recorded since the study took --num-frames
-    numbers = {seed + (f' ({frames[seed]}-frame videos)' if seed in frames else ''):
-               headline(Runs(d)) for seed, d in dirs.items()}
+    replicas = meta.get('train_seed_dirs') or {}  # data seed -> training seed k > 0 -> dir
+    numbers, per_dataset = {}, {}
+    for seed, d in dirs.items():
+        name = seed + (f' ({frames[seed]}-frame videos)' if seed in frames else '')
+        runs = [headline(Runs(d))] + [headline(Runs(osp.normpath(osp.join(study_dir, rel))))
+                                      for _, rel in sorted(replicas.get(seed, {}).items())]
+        numbers[name] = runs[0]
+        for k, n in zip(sorted(replicas.get(seed, {})), runs[1:]):
+            numbers[f'{name}, training seed {k}'] = n
+        per_dataset[name] = {key: sum(n[key] for n in runs) / len(runs) for key in runs[0]}
     columns = HEADLINE_COLUMNS
     rows, stats = headline_table(numbers)
+    seeds_text = ''
+    if replicas:
+        per_rows, stats = headline_table(per_dataset)
+        seeds_text = (f' Every dataset trained with training seeds '
+                      f'{", ".join(map(str, meta.get("train_seeds", [])))} (base and finetune; '
+                      f'0 is the configs\' own): a row per training, then per dataset the mean '
+                      f'over its seeds, which the targets read.')
 
     def each(key):
-        return min(n[key] for n in numbers.values())
+        return min(n[key] for n in per_dataset.values())
     checks = [
         (f'past frames - none, AP50 degraded: mean >= +{MIN_PAST_GAIN}, each >= '
          f'+{MIN_PAST_GAIN_EACH}',
@@ -212,12 +230,15 @@ def datasets_section(study_dir: str, meta: dict) -> tuple:
         (f'delta 0.9 keeps >= {MIN_DYNAMIC_KEEP:.0%} of the all-stage mAP (mean) with fewer '
          f'than 4 stages', f'{stats["keep"][0]:.1%} with {stats["stages"][0]:.2f} stages',
          stats['keep'][0] >= MIN_DYNAMIC_KEEP and stats['stages'][0] < 4)]
+    header = ['data seed'] + [c for c, _, _ in columns]
     return ['## Headline on every generated dataset', '',
-            f'ToyVID generated with data seeds {", ".join(numbers)}; each dataset has its own '
-            f'base training and SSGA finetune (4 stages), scored on its own val videos. '
+            f'ToyVID generated with data seeds {", ".join(per_dataset)}; each dataset has its '
+            f'own base training and SSGA finetune (4 stages), scored on its own val videos. '
             f'AP50 in percent; "past frames - none" is +SSGA minus the same model on the val '
-            f'frames cut into one-frame videos.', '',
-            table(['data seed'] + [c for c, _, _ in columns], rows), '',
+            f'frames cut into one-frame videos.{seeds_text}', '',
+            table(header, rows), ''] + (
+            ['Per dataset, the mean over its training seeds:', '',
+             table(header, per_rows), ''] if replicas else []) + [
             'Targets over the datasets:', '',
             table(['target', 'measured', 'met'], [(t, m, 'yes' if ok else 'NO')
                                                   for t, m, ok in checks]), ''], stats

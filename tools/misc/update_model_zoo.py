@@ -321,6 +321,8 @@ def main(argv=None):
         if meta.get('num_frames'):  # recorded since the study took --num-frames
             source += ' --num-frames ' + ' '.join(
                 str(meta['num_frames'][str(s)]) for s in meta['data_seeds'])
+        if len(meta.get('train_seeds') or [0]) > 1:
+            source += ' --train-seeds ' + ' '.join(map(str, meta['train_seeds']))
         page = osp.join(args.root, 'docs', 'results_unseen.md')
         if not write_results_page(unseen, page, source):
             raise SystemExit(f'--unseen-study: no report.md in {args.unseen_study}')
