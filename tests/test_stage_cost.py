@@ -339,10 +339,10 @@ def test_benchmark_breakdown_names_every_part_and_both_bases(capsys):
         assert f'| {part[1]} | ' in table
     assert '| stage total | ' in table and f'on {device}' in table
 
-    def row(label):  # the all-stages ms and ops per frame of the first table's row
+    def row(label):  # the all-stages ms, ops and MFLOP per frame of the first table's row
         line = next(line for line in table.splitlines() if line.startswith(f'| {label} |'))
         cells = line.split('|')
-        return float(cells[-4]), float(cells[-2])
+        return float(cells[-6]), float(cells[-4]), float(cells[-3])
     # the head labels its parts only while a profiler records: they must reach the trace
     assert row('stage total')[0] > 0 and row('remember (memory entry)')[0] > 0
     own = row("SSGA's own work: head + remember")
@@ -357,7 +357,36 @@ def test_benchmark_breakdown_names_every_part_and_both_bases(capsys):
     assert sum(parts) + row('other (in the stage, unlabelled)')[1] == pytest.approx(stage_ops,
                                                                                  abs=1)
     assert 0 < stage_ops <= head[1] and own[1] == pytest.approx(head[1] + remember[1], abs=1)
-    assert remember[1] > 0 and float(table.split(' ops/frame)')[0].split(', ')[-1]) > 0
+    assert remember[1] > 0 and float(table.split(' ops/frame')[0].split(', ')[-1]) > 0
+    # FLOPs: the stages' products are counted (attention's too), the unlabelled rest of a
+    # stage does none, and the base's frame has its convolutions
+    for label in ('local projection', 'global projection', 'attention', 'combine + sigma'):
+        assert row(label)[2] > 0
+    assert row('other (in the stage, unlabelled)')[2] == pytest.approx(0, abs=0.1)
+    assert row('stage total')[2] <= row('head (stages + stop)')[2]
+    assert float(table.split(' MFLOP/frame')[0].split(', ')[-1]) > 0
+
+
+def test_profiled_flops_are_the_products_of_each_labelled_range():
+    """``profile_parts`` counts each matrix product's 2 M N K (and attention's two products)
+    in every labelled range around it, a stage's parts inside the stage."""
+    tool = load_tool('tools/analysis_tools/benchmark.py')
+    x, w = torch.randn(6, 8), torch.randn(5, 8)
+    q, k = torch.randn(1, 2, 6, 4), torch.randn(1, 2, 3, 4)  # (B, heads, N / M, d)
+
+    def run(_):
+        with torch.profiler.record_function(f'{tool.STAGE}1'):
+            with torch.profiler.record_function(tool.part_labels.GLOBAL):
+                torch.nn.functional.linear(x, w)
+            with torch.profiler.record_function(tool.part_labels.ATTENTION):
+                torch.nn.functional.scaled_dot_product_attention(q, k, k)
+        x @ w.t()  # in the frame, outside the stage
+    parts = tool.profile_parts(run, [None] * 3, 1, torch.device('cpu'))
+    linear, attention = 2 * 6 * 8 * 5, 2 * 2 * 6 * 3 * (4 + 4)
+    assert parts[(tool.FLOPS, (1, tool.part_labels.GLOBAL))] == linear
+    assert parts[(tool.FLOPS, (1, tool.part_labels.ATTENTION))] == attention
+    assert parts[(tool.FLOPS, (1, 'stage'))] == linear + attention
+    assert parts[(tool.FLOPS, tool.FRAME)] == 2 * linear + attention
 
 
 def test_parts_are_labelled_only_while_a_profiler_records():

@@ -76,6 +76,8 @@ STAGE, HEAD, REMEMBER = stage_labels.STAGE, stage_labels.HEAD, stage_labels.REME
 FRAME = 'benchmark/frame'
 LABELS = {FRAME, HEAD, REMEMBER} | {label for label, _ in PARTS}
 OPS = 'ops'  # profile_parts' key prefix of operator counts
+FLOPS = 'flops'  # and of floating-point operations
+SDPA = 'aten::scaled_dot_product_attention'  # whose FLOPs torch.profiler does not count
 
 
 def parse_args(argv=None):
@@ -241,14 +243,19 @@ def profile_parts(run: Callable[[dict], object], frames: List[dict], warmup: int
     of the kernels launched inside a range on CUDA. Under ``(OPS, key)`` the same ranges'
     operators per frame: the aten ops the Python code dispatches (not those an op calls
     inside itself), each costing a few microseconds of CPU whatever its size, and on CUDA
-    about one kernel launch each."""
+    about one kernel launch each. Under ``(FLOPS, key)`` their floating-point operations
+    per frame: what torch.profiler counts (convolutions, matrix products, elementwise
+    multiply and add) and the attention's two products (``_sdpa_flops``); mmcv's RoIAlign,
+    the gather and the box arithmetic count none, so a part's FLOPs per ms says how much of
+    its time is arithmetic."""
     activities = [torch.profiler.ProfilerActivity.CPU]
     if device.type == 'cuda':
         activities.append(torch.profiler.ProfilerActivity.CUDA)
     with torch.no_grad():
         for data in frames[:warmup]:
             run(data)
-        with torch.profiler.profile(activities=activities) as prof:
+        with torch.profiler.profile(activities=activities, with_flops=True,
+                                    record_shapes=True) as prof:
             for data in frames[warmup:]:
                 with torch.profiler.record_function(FRAME):
                     run(data)
@@ -261,15 +268,28 @@ def profile_parts(run: Callable[[dict], object], frames: List[dict], warmup: int
             us = (getattr(event, 'device_time_total', getattr(event, 'cuda_time_total', 0))
                   if device.type == 'cuda' else event.cpu_time_total)
             total[key] += us / 1e3
-        elif event.name.startswith('aten::') and not _is_op(event.cpu_parent):
+        elif event.name.startswith('aten::'):
+            top = not _is_op(event.cpu_parent)
+            flops = event.flops or (_sdpa_flops(event) if event.name == SDPA else 0)
             parent = event.cpu_parent
-            while parent is not None:
+            while parent is not None and (top or flops):
                 ranged = _range_key(parent)
                 if ranged is not None:
-                    total[(OPS, ranged)] += 1
+                    total[(OPS, ranged)] += top
+                    total[(FLOPS, ranged)] += flops
                 parent = parent.cpu_parent
     count = len(frames) - warmup
     return {k: v / count for k, v in total.items()}
+
+
+def _sdpa_flops(event) -> int:
+    """Multiply-adds x 2 of scaled dot-product attention from its recorded input shapes,
+    query (..., N, d), key (..., M, d), value (..., M, e): Q K^T and the weights times V."""
+    query, key, value = event.input_shapes[:3]
+    batch = 1
+    for size in query[:-2]:
+        batch *= size
+    return 2 * batch * query[-2] * key[-2] * (query[-1] + value[-1])
 
 
 def _is_op(event) -> bool:
@@ -293,40 +313,57 @@ def _range_key(event):
 def print_breakdown(parts: Dict, base: Dict, num_stages: int, title: str,
                     name: str) -> None:
     """A table of ``profile_parts`` figures: a row per part, a column per stage, the
-    all-stage total in ms and in % of the ``base`` run's frame, and the operators it
-    dispatches per frame (``profile_parts``)."""
+    all-stage total in ms and in % of the ``base`` run's frame, the operators it dispatches
+    per frame and its FLOPs per frame and per second (``profile_parts``): a part whose
+    FLOPs per second are far below the base's spends its time on something else than
+    arithmetic."""
     base_ms, base_ops = base[FRAME], base.get((OPS, FRAME), 0.0)
+    base_flops = base.get((FLOPS, FRAME), 0.0)
     stages = [s for s in range(1, num_stages + 1) if (s, 'stage') in parts]
     pct = (lambda ms: f'{100 * ms / base_ms:.1f}%') if base_ms > 0 else (lambda ms: '-')
     print(f'\n{title}, torch.profiler, ms per frame and % of the profiled base '
-          f'({base_ms:.2f} ms/frame, {base_ops:.0f} ops/frame) on {name}')
+          f'({base_ms:.2f} ms/frame, {base_ops:.0f} ops/frame, {base_flops / 1e6:.1f} '
+          f'MFLOP/frame, {rate(base_flops, base_ms)} GFLOP/s) on {name}')
     print('| part | ' + ' | '.join(f'stage {s}' for s in stages) +
-          ' | all stages | % of base | ops / frame |')
-    print('|---|' + '---|' * (len(stages) + 3))
-    rows = [(label, [parts.get((s, key), 0.0) for s in stages],
-             sum(parts.get((OPS, (s, key)), 0.0) for s in stages)) for key, label in PARTS]
+          ' | all stages | % of base | ops / frame | MFLOP / frame | GFLOP/s |')
+    print('|---|' + '---|' * (len(stages) + 5))
+
+    def summed(kind, key):  # over the stages
+        return sum(parts.get((kind, (s, key)), 0.0) for s in stages)
+    rows = [(label, [parts.get((s, key), 0.0) for s in stages], summed(OPS, key),
+             summed(FLOPS, key)) for key, label in PARTS]
     stage_ms = [parts[(s, 'stage')] for s in stages]
-    stage_ops = sum(parts.get((OPS, (s, 'stage')), 0.0) for s in stages)
+    stage_ops, stage_flops = summed(OPS, 'stage'), summed(FLOPS, 'stage')
     rows.append(('other (in the stage, unlabelled)',
                  [t - sum(r[1][i] for r in rows) for i, t in enumerate(stage_ms)],
-                 stage_ops - sum(r[2] for r in rows)))
-    rows.append(('stage total', stage_ms, stage_ops))
-    for label, values, ops in rows:
+                 stage_ops - sum(r[2] for r in rows), stage_flops - sum(r[3] for r in rows)))
+    rows.append(('stage total', stage_ms, stage_ops, stage_flops))
+    for label, values, ops, flops in rows:
         print(f'| {label} | ' + ' | '.join(f'{v:.2f}' for v in values) +
-              f' | {sum(values):.2f} | {pct(sum(values))} | {ops:.0f} |')
+              f' | {sum(values):.2f} | {pct(sum(values))} | {ops:.0f} | {flops / 1e6:.1f} '
+              f'| {rate(flops, sum(values))} |')
     frame = parts[FRAME]
-    head, remember = parts.get(HEAD, 0.0), parts.get(REMEMBER, 0.0)
-    ops = {key: parts.get((OPS, key), 0.0) for key in (HEAD, REMEMBER, FRAME)}
+    ms = {FRAME: frame, HEAD: parts.get(HEAD, 0.0), REMEMBER: parts.get(REMEMBER, 0.0)}
+    ops = {key: parts.get((OPS, key), 0.0) for key in ms}
+    flops = {key: parts.get((FLOPS, key), 0.0) for key in ms}
+
+    def own_and_rest(figures):  # head, remember, both, the frame without them, the frame
+        head, remember, whole = figures[HEAD], figures[REMEMBER], figures[FRAME]
+        return head, remember, head + remember, whole - head - remember, whole
     # SSGA's own work against the base, free of the run-to-run noise of the base's part,
     # which the rest repeats (several % on a loaded CPU, more than a stage costs at R-50)
-    for label, ms, n in (
-            ('head (stages + stop)', head, ops[HEAD]),
-            ('remember (memory entry)', remember, ops[REMEMBER]),
-            ('SSGA\'s own work: head + remember', head + remember, ops[HEAD] + ops[REMEMBER]),
-            ('rest: base detector, post-processing, memory', frame - head - remember,
-             ops[FRAME] - ops[HEAD] - ops[REMEMBER]),
-            ('SSGA frame', frame, ops[FRAME])):
-        print(f'| {label} | ' + ' | ' * len(stages) + f'{ms:.2f} | {pct(ms)} | {n:.0f} |')
+    for label, t, n, f in zip(
+            ('head (stages + stop)', 'remember (memory entry)',
+             'SSGA\'s own work: head + remember',
+             'rest: base detector, post-processing, memory', 'SSGA frame'),
+            own_and_rest(ms), own_and_rest(ops), own_and_rest(flops)):
+        print(f'| {label} | ' + ' | ' * len(stages) + f'{t:.2f} | {pct(t)} | {n:.0f} | '
+              f'{f / 1e6:.1f} | {rate(f, t)} |')
+
+
+def rate(flops: float, ms: float) -> str:
+    """GFLOP/s of ``flops`` done in ``ms``, '-' where either is none."""
+    return f'{flops / ms / 1e6:.1f}' if flops > 0 and ms > 0 else '-'
 
 
 class Bench:
