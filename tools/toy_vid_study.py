@@ -435,6 +435,10 @@ def main(args) -> None:
     def step_name(st: Study, step: str) -> str:  # another dataset's steps by its folder
         return step if st is main_study else f'{osp.relpath(st.out, main_study.out)}/{step}'
 
+    def step_key(st: Study, step: str) -> str:  # by data seed (and training seed)
+        seed = f'train_seed{st.train_seed}/' if st.train_seed else ''
+        return f'seed{st.data_seed}/{seed}{step}'
+
     with open(osp.join(main_study.out, 'study.json'), 'w') as f:
         json.dump(dict(device=f'{device}; {os.cpu_count()} CPU cores', minutes=minutes,
                        skipped_steps=[step_name(st, s) for st in studies for s in st.skipped],
@@ -460,10 +464,8 @@ def main(args) -> None:
                        variants={k: dict(what=v[0], cfg_options=v[1],
                                          config=variant_config(k))
                                  for k, v in VARIANTS.items()},
-                       seconds_per_step={k: v for st in studies for k, v in
-                                         ((f'seed{st.data_seed}/' + f'train_seed{st.train_seed}/'
-                                           * bool(st.train_seed) + n, t)
-                                          for n, t in st.timings.items())}), f, indent=1)
+                       seconds_per_step={step_key(st, n): t for st in studies
+                                         for n, t in st.timings.items()}), f, indent=1)
     main_study.run('report', [main_study.py, 'tools/analysis_tools/toy_vid_report.py',
                               main_study.out], 1)
     print(open(osp.join(main_study.out, 'report.md')).read())
