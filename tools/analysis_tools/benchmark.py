@@ -254,8 +254,8 @@ def profile_parts(run: Callable[[dict], object], frames: List[dict], warmup: int
     with torch.no_grad():
         for data in frames[:warmup]:
             run(data)
-        with torch.profiler.profile(activities=activities, with_flops=True,
-                                    record_shapes=True) as prof:
+        # with_flops also records the input shapes _sdpa_flops reads
+        with torch.profiler.profile(activities=activities, with_flops=True) as prof:
             for data in frames[warmup:]:
                 with torch.profiler.record_function(FRAME):
                     run(data)

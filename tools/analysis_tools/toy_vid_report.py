@@ -196,11 +196,11 @@ def datasets_section(study_dir: str, meta: dict) -> tuple:
     numbers, per_dataset = {}, {}
     for seed, d in dirs.items():
         name = seed + (f' ({frames[seed]}-frame videos)' if seed in frames else '')
-        runs = [headline(Runs(d))] + [headline(Runs(osp.normpath(osp.join(study_dir, rel))))
-                                      for _, rel in sorted(replicas.get(seed, {}).items())]
-        numbers[name] = runs[0]
-        for k, n in zip(sorted(replicas.get(seed, {})), runs[1:]):
-            numbers[f'{name}, training seed {k}'] = n
+        numbers[name] = headline(Runs(d))
+        runs = [numbers[name]]
+        for k, rel in sorted(replicas.get(seed, {}).items(), key=lambda item: int(item[0])):
+            runs.append(headline(Runs(osp.normpath(osp.join(study_dir, rel)))))
+            numbers[f'{name}, training seed {k}'] = runs[-1]
         per_dataset[name] = {key: sum(n[key] for n in runs) / len(runs) for key in runs[0]}
     columns = HEADLINE_COLUMNS
     rows, stats = headline_table(numbers)
