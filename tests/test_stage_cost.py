@@ -1,7 +1,9 @@
 """The SSGA stage computed the cheap way gives what the plain formulation gives: RoIAlign as a
-weighted gather (against mmdet's extractor with mmcv's op), the S x S grouped conv as a batched
-matmul (against nn.Conv2d), the cached stop criterion (against recomputing every stage's
-outputs); padded objects change nothing for the others, glimpses stay in the image, and the
+weighted gather (against mmdet's extractor with mmcv's op) over levels copied channel-last as
+2-D transposes, the S x S grouped conv as a batched matmul (against nn.Conv2d), the neighbour
+match's IoU and row picking (against mmdet's bbox_overlaps and torch.gather), the batched box
+decoding (against the coder's own), the cached stop criterion (against recomputing every
+stage's outputs); padded objects change nothing for the others, glimpses stay in the image, and the
 benchmark's breakdown names every part."""
 import copy
 import sys
@@ -10,14 +12,18 @@ from pathlib import Path
 import pytest
 import torch
 import torch.nn.functional as F
-from mmdet.registry import MODELS
+from mmdet.registry import MODELS, TASK_UTILS
 from mmdet.structures import DetDataSample
 from mmdet.structures.bbox import bbox_overlaps
 
 import ssga_mmdet  # noqa: F401
 from ssga_mmdet.models.ssga.global_local_stage import (GlobalLocalStage, RoIProjection,
                                                        cross_attention, profiled)
-from ssga_mmdet.models.video.roi_sampler import GatherRoIAlign, one_pixel_table, pixel_table
+from ssga_mmdet.models.ssga.stepwise_gla_head import pairwise_iou
+from ssga_mmdet.models.video.adapters.two_stage import decode_xywh_deltas
+from ssga_mmdet.models.video.frame_objects import take_rows
+from ssga_mmdet.models.video.roi_sampler import (GatherRoIAlign, channel_last_copy,
+                                                 one_pixel_table, pixel_table)
 
 sys.path.insert(0, str(Path(__file__).parent))
 from tiny_models import tiny_detector_cfg  # noqa: E402
@@ -114,6 +120,62 @@ def test_gather_roi_align_refuses_what_it_does_not_compute():
                                 featmap_strides=[8], roi_layer=cfg))
         with pytest.raises(ValueError, match="roi_align='mmcv'"):
             GatherRoIAlign(ext)
+
+
+def test_channel_last_copy_is_the_permuted_levels_with_their_gradients():
+    gen = torch.Generator().manual_seed(5)
+    feats = [torch.randn(3, 8, h, h + 2, generator=gen, requires_grad=True) for h in (12, 6, 3)]
+    expected = torch.cat([f.permute(0, 2, 3, 1).reshape(-1, 8) for f in feats])
+    got = channel_last_copy(feats)
+    assert got.is_contiguous() and torch.equal(got, expected)
+    weights = torch.randn(expected.shape, generator=gen)
+    reference = torch.autograd.grad((expected * weights).sum(), feats)
+    for a, b in zip(torch.autograd.grad((got * weights).sum(), feats), reference):
+        assert torch.equal(a, b)
+
+
+def test_take_rows_is_the_gather_of_each_images_rows():
+    gen = torch.Generator().manual_seed(6)
+    values = torch.randn(3, 7, 5, generator=gen, requires_grad=True)
+    index = torch.randint(0, 7, (3, 4), generator=gen)
+    expected = torch.gather(values, 1, index[..., None].expand(-1, -1, 5))
+    got = take_rows(values, index)
+    assert torch.equal(got, expected)
+    assert torch.equal(take_rows(values[:1], index[:1]), expected[:1])
+    grad = torch.autograd.grad(got.sum(), values)[0]
+    assert torch.equal(grad, torch.autograd.grad(expected.sum(), values)[0])
+    assert grad[0].sum(1).tolist() == [5.0 * int((index[0] == i).sum()) for i in range(7)]
+
+
+def test_pairwise_iou_is_mmdets_bbox_overlaps():
+    gen = torch.Generator().manual_seed(7)
+    boxes = random_rois(60, 1, 80, gen)[:, 1:].view(2, 30, 4)  # with empty and huge boxes
+    others = random_rois(40, 1, 80, gen)[:, 1:].view(2, 20, 4)
+    others[0, :3] = boxes[0, :3]  # identical boxes: IoU 1, or 0 where both are empty
+    got = pairwise_iou(boxes, others)
+    assert got.shape == (2, 30, 20)
+    assert torch.equal(got, bbox_overlaps(boxes, others))
+    assert got[0, 1, 1] == 1.0 and got[0, 0, 0] == 0.0
+
+
+@pytest.mark.parametrize('coder', [
+    dict(target_stds=[0.1, 0.1, 0.2, 0.2]),
+    dict(target_means=[0.1, -0.1, 0.0, 0.2], add_ctr_clamp=True, ctr_clamp=4),
+    dict(clip_border=False)])
+def test_batched_box_decoding_is_the_coders_own_per_image(coder):
+    coder = TASK_UTILS.build(dict(type='DeltaXYWHBBoxCoder', **coder))
+    gen = torch.Generator().manual_seed(8)
+    boxes = random_rois(40, 1, 60, gen)[:, 1:].view(2, 20, 4)
+    deltas = torch.randn(2, 20, 4, generator=gen) * 3  # large enough to reach every clamp
+    shapes = [(40, 56), (64, 48)]  # (h, w) of each image
+    img_wh = torch.tensor([[[56., 40., 56., 40.]], [[48., 64., 48., 64.]]])
+    got = decode_xywh_deltas(coder, boxes, deltas, img_wh)
+    for b, shape in enumerate(shapes):
+        assert torch.equal(got[b], coder.decode(boxes[b], deltas[b], max_shape=shape))
+    if coder.clip_border:
+        assert (got[..., 2] <= img_wh[..., 0]).all() and (got[..., 2] == 56).any()
+    else:
+        assert (got < 0).any()
 
 
 def test_roi_projection_is_the_grouped_conv_with_the_same_parameters():
@@ -230,8 +292,7 @@ def test_glimpses_are_clipped_to_the_image():
     gen = torch.Generator().manual_seed(4)
     meta = sample(img_shape=(40, 56)).metainfo  # smaller than the padded input
     frame, neighbours = frame_and_neighbours(model, proposal_sets(gen, (10, )), [meta])
-    from ssga_mmdet.models.ssga.stepwise_gla_head import image_wh
-    wh = image_wh(frame)
+    wh = frame.state['img_wh']  # the image before padding, (B, 1, 4): w, h, w, h
     assert wh.tolist() == [[[56., 40., 56., 40.]]]
     rois = head.neighbour_rois(0, frame.boxes_xyxy, neighbours[0], wh)
     assert (rois[:, 1:] >= 0).all() and (rois[:, [1, 3]] <= 56).all()

@@ -285,7 +285,6 @@ class StepwiseGLAHead(BaseModule):
         valid = frame.state.get('valid')
         padding = None if valid is None else ~valid
         with profiled(HEAD):
-            img_wh = image_wh(frame)
             embeds, boxes, logits = frame.embeds, frame.boxes, frame.logits
             base_embeds = embeds.detach()  # dE_0: an unmatched object's own reference
             boxes_xyxy = frame.boxes_xyxy  # B_0 in pixels, as the adapter gives it
@@ -302,7 +301,10 @@ class StepwiseGLAHead(BaseModule):
                             local = self.matched_embeds(boxes_xyxy, neighbour, base_embeds)
                     else:
                         with profiled(ROI_EXTRACTION):
-                            rois = self.neighbour_rois(i, boxes_xyxy, neighbour, img_wh)
+                            # clipped to each image's w, h, w, h (B, 1, 4), which both
+                            # adapters keep in the frame's state
+                            rois = self.neighbour_rois(i, boxes_xyxy, neighbour,
+                                                       frame.state.get('img_wh'))
                             local = self.extract_rois(neighbour.feats, rois)
                             if self.local_features == 'base_head':
                                 with torch.no_grad():  # frozen, and its input needs no grad
@@ -363,7 +365,7 @@ class StepwiseGLAHead(BaseModule):
         neighbour has no box."""
         if neighbour.boxes_xyxy.shape[1] == 0:
             return fallback
-        best_iou, best = bbox_overlaps(boxes_xyxy.detach(), neighbour.boxes_xyxy).max(-1)
+        best_iou, best = pairwise_iou(boxes_xyxy.detach(), neighbour.boxes_xyxy).max(-1)
         return torch.where((best_iou >= self.match_iou_thr)[..., None],
                            take_rows(values, best), fallback)
 
@@ -420,18 +422,17 @@ class StepwiseGLAHead(BaseModule):
         return float(1 - disagreement.max())
 
 
-def image_wh(frame: FrameObjects) -> Optional[Tensor]:
-    """(B, 1, 4): w, h, w, h of each image of a frame batch (the input image before padding,
-    the size boxes are clipped to), from what the adapters keep in ``frame.state``:
-    ``img_wh`` (DETR family) or ``img_shapes`` (two-stage, (h, w) per image); None for a
-    frame that carries neither (its RoIs are then not clipped)."""
-    img_wh = frame.state.get('img_wh')
-    if img_wh is not None:
-        return img_wh
-    shapes = frame.state.get('img_shapes')
-    if shapes is None:
-        return None
-    return frame.boxes.new_tensor([[[s[1], s[0], s[1], s[0]]] for s in shapes])
+def pairwise_iou(boxes: Tensor, others: Tensor, eps: float = 1e-6) -> Tensor:
+    """(B, N, M) IoU of x1y1x2y2 boxes (B, N, 4) and (B, M, 4): mmdet's ``bbox_overlaps``
+    (mode 'iou', the same eps, the same operations, so the same numbers) on one (B, N, M)
+    plane per coordinate instead of (B, N, M, 2) corner pairs: fewer ops, each on contiguous
+    memory, for a computation whose CPU time is all per-op cost and memory traffic."""
+    x1, y1, x2, y2 = (c[..., :, None] for c in boxes.unbind(-1))
+    ox1, oy1, ox2, oy2 = (c[..., None, :] for c in others.unbind(-1))
+    inter = ((torch.minimum(x2, ox2) - torch.maximum(x1, ox1)).clamp_(min=0)
+             * (torch.minimum(y2, oy2) - torch.maximum(y1, oy1)).clamp_(min=0))
+    union = (x2 - x1) * (y2 - y1) + (ox2 - ox1) * (oy2 - oy1) - inter
+    return inter / union.clamp_(min=eps)
 
 
 def scale_boxes(boxes: Tensor, factor: float) -> Tensor:

@@ -45,5 +45,12 @@ class NeighbourFrame:
 
 
 def take_rows(values: Tensor, index: Tensor) -> Tensor:
-    """(B, K, F): the rows ``index`` (B, K) of each image's (B, N, F) ``values``."""
-    return torch.gather(values, 1, index[..., None].expand(-1, -1, values.shape[-1]))
+    """(B, K, F): the rows ``index`` (B, K) of each image's (B, N, F) ``values``.
+
+    One ``index_select`` of whole rows of the flattened (B*N, F) values: ``torch.gather``
+    with the index expanded over F computes an offset per value, several times slower on the
+    CPU."""
+    b, n, f = values.shape
+    if b > 1:
+        index = index + torch.arange(b, device=index.device)[:, None] * n
+    return values.reshape(b * n, f).index_select(0, index.flatten()).view(b, -1, f)

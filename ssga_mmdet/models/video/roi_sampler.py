@@ -31,16 +31,12 @@ def one_pixel_table(feats: Sequence[Tensor]) -> Tuple[Tensor, ...]:
     """The levels (B, C, h_l, w_l) copied into one channel-last buffer, level after level:
     the same shapes and values, returned as views of it, so that ``pixel_table`` reads all
     of them as one (sum_l B*h_l*w_l, C) table without copying."""
-    c = feats[0].shape[1]
-    sizes = [f.numel() // c for f in feats]
-    buffer = feats[0].new_empty(sum(sizes), c)
+    buffer = channel_last_copy(feats)
     views, start = [], 0
-    for f, size in zip(feats, sizes):
-        b, _, h, w = f.shape
-        view = buffer[start:start + size].view(b, h, w, c)
-        view.copy_(f.permute(0, 2, 3, 1))
-        views.append(view.permute(0, 3, 1, 2))
-        start += size
+    for f in feats:
+        b, c, h, w = f.shape
+        views.append(buffer[start:start + b * h * w].view(b, h, w, c).permute(0, 3, 1, 2))
+        start += b * h * w
     return tuple(views)
 
 
@@ -58,7 +54,16 @@ def pixel_table(feats: Sequence[Tensor]) -> Tensor:
     rows = sum(f.numel() for f in feats) // c
     if consecutive:
         return first.as_strided((rows, c), (c, 1), first.storage_offset())
-    return torch.cat([f.permute(0, 2, 3, 1).reshape(-1, c) for f in feats])
+    return channel_last_copy(feats)
+
+
+def channel_last_copy(feats: Sequence[Tensor]) -> Tensor:
+    """(sum_l B*h_l*w_l, C): the levels' pixels copied channel-last, level after level, as
+    the transpose of one (C, sum_l B*h_l*w_l) matrix: ATen copies a transposed 2-D matrix in
+    cache-sized blocks but a permuted 4-D tensor value by value, several times slower on
+    the CPU."""
+    c = feats[0].shape[1]
+    return torch.cat([f.transpose(0, 1).reshape(c, -1) for f in feats], 1).t().contiguous()
 
 
 class GatherRoIAlign(nn.Module):

@@ -23,11 +23,13 @@ head's loss on targets from the detector's R-CNN assigner and sampler (the last 
 stage's train_cfg for Cascade), applied to the boxes ``stage_targets`` names.
 """
 import copy
+import math
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import torch
 from mmdet.models.roi_heads import CascadeRoIHead
 from mmdet.models.roi_heads.bbox_heads import ConvFCBBoxHead
+from mmdet.models.task_modules.coders import DeltaXYWHBBoxCoder
 from mmdet.models.task_modules.samplers import (OHEMSampler, SamplingResult,
                                                 ScoreHLRSampler)
 from mmdet.models.utils import unpack_gt_instances
@@ -42,6 +44,7 @@ from ..roi_sampler import GatherRoIAlign
 from .base import DetectorAdapter
 
 STAGE_TARGETS = ('rois', 'stage_input')
+WH_RATIO_CLIP = 16 / 1000  # DeltaXYWHBBoxCoder.decode's default, the one refine decodes with
 MEMORY_BOXES = ('regressed', 'proposals', 'proposals_and_best')
 
 
@@ -252,10 +255,13 @@ class TwoStageAdapter(DetectorAdapter):
         cls_score, bbox_pred = head.fc_cls(embeds), head.fc_reg(embeds)
         ensemble = cls_score if logit_sum is None else (logit_sum + cls_score) / len(self._stages)
         boxes = self._regress(head, rois, ensemble, bbox_pred, n, metas)
+        shapes = [m['img_shape'] for m in metas]  # (h, w) of each image before padding
         state = dict(
             rois=rois[:, 1:].view(b, n, 4), base_deltas=bbox_pred.view(b, n, -1),
             logit_sum=None if logit_sum is None else logit_sum.view(b, n, -1),
-            valid=torch.stack(valid), img_shapes=[m['img_shape'] for m in metas])
+            valid=torch.stack(valid), img_shapes=shapes,
+            # (B, 1, 4): w, h, w, h of each image, what boxes are clipped to
+            img_wh=rois.new_tensor([[[s[1], s[0], s[1], s[0]]] for s in shapes]))
         logits = cls_score.view(b, n, -1)
         return FrameObjects(feats=tuple(feats), embeds=embeds.view(b, n, -1), boxes=boxes,
                             boxes_xyxy=boxes, logits=logits, scores=self.scores(logits),
@@ -310,16 +316,22 @@ class TwoStageAdapter(DetectorAdapter):
         return torch.cat([proposals, self.embed_boxes(frame, best)], 1)
 
     def best_objects(self, frame: FrameObjects) -> Tensor:
-        """(B, K) indices of the ``reembed_objects`` best-scoring objects (all, if fewer)."""
-        scores = frame.scores.detach()
-        return scores.topk(min(self.reembed_objects, scores.shape[1]), dim=1).indices
+        """(B, K) indices of the ``reembed_objects`` best-scoring objects (all, if fewer),
+        found once per frame: ``memory_boxes_xyxy`` and ``box_embeds`` both read them."""
+        best = frame.state.get('best_objects')
+        if best is None:
+            scores = frame.scores.detach()
+            best = scores.topk(min(self.reembed_objects, scores.shape[1]), dim=1).indices
+            frame.state['best_objects'] = best
+        return best
 
     def embed_boxes(self, frame: FrameObjects, boxes: Tensor) -> Tensor:
         """(B, M, 4) input-pixel boxes -> (B, M, D) their box-head embeddings on the frame's
         features, without gradient."""
         b, n, _ = boxes.shape
         with torch.no_grad():
-            rois = bbox2roi(list(boxes.detach()))
+            batch_idx = torch.arange(b, dtype=boxes.dtype, device=boxes.device)
+            rois = torch.cat([batch_idx.repeat_interleave(n)[:, None], boxes.flatten(0, 1)], 1)
             if self._box_roi_align is None:
                 roi_feats = self.roi_features(frame.feats, rois)
             else:
@@ -346,9 +358,10 @@ class TwoStageAdapter(DetectorAdapter):
             raise ValueError(f'alpha={alpha}: two-stage boxes are refined by decoding deltas '
                              f'(DeltaXYWHBBoxCoder), where only alpha=1.0 has a meaning')
         coder = self.head.bbox_coder
-        new = torch.stack([get_box_tensor(coder.decode(b, d, max_shape=shape))
-                           for b, d, shape in zip(boxes, deltas, frame.state['img_shapes'])])
-        return new
+        if type(coder) is DeltaXYWHBBoxCoder:
+            return decode_xywh_deltas(coder, boxes, deltas, frame.state['img_wh'])
+        return torch.stack([get_box_tensor(coder.decode(b, d, max_shape=shape))
+                            for b, d, shape in zip(boxes, deltas, frame.state['img_shapes'])])
 
     def scores(self, logits: Tensor) -> Tensor:
         """Best foreground softmax probability of these logits alone (for Cascade without the
@@ -425,6 +438,31 @@ class TwoStageAdapter(DetectorAdapter):
                 rois, logits[b, keep], bbox_pred, sample.metainfo, rescale=rescale,
                 rcnn_test_cfg=self.detector.roi_head.test_cfg))
         return results
+
+
+def decode_xywh_deltas(coder: DeltaXYWHBBoxCoder, boxes: Tensor, deltas: Tensor,
+                       img_wh: Tensor) -> Tensor:
+    """(B, N, 4) x1y1x2y2 boxes moved by (B, N, 4) class-agnostic deltas and clipped to each
+    image (``img_wh`` (B, 1, 4): w, h, w, h): ``coder.decode(boxes[b], deltas[b],
+    max_shape=...)`` of every image at once, mmdet's ``delta2bbox`` operation by operation
+    (the same numbers): one stage's box conversion in a third of the ops, without the
+    per-image calls and the conversions of the coder's tuples and box types."""
+    d = deltas * deltas.new_tensor(coder.stds) + deltas.new_tensor(coder.means)
+    pxy = (boxes[..., :2] + boxes[..., 2:]) * 0.5
+    pwh = boxes[..., 2:] - boxes[..., :2]
+    dxy_wh = pwh * d[..., :2]
+    max_ratio = abs(math.log(WH_RATIO_CLIP))
+    if coder.add_ctr_clamp:
+        dxy_wh = dxy_wh.clamp(min=-coder.ctr_clamp, max=coder.ctr_clamp)
+        dwh = d[..., 2:].clamp(max=max_ratio)
+    else:
+        dwh = d[..., 2:].clamp(min=-max_ratio, max=max_ratio)
+    gxy = pxy + dxy_wh
+    half = pwh * dwh.exp() * 0.5
+    decoded = torch.cat([gxy - half, gxy + half], -1)
+    if coder.clip_border:
+        decoded = torch.minimum(decoded.clamp(min=0), img_wh)
+    return decoded
 
 
 def check_bbox_head(head: nn.Module) -> None:
