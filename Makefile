@@ -22,7 +22,8 @@ demo: env
 # and the two memories on 3 generated datasets, the peers and SSGA on the toy DINO on the
 # first (63.8 and 74.5 min on 2 cores from scratch before the memory part, which adds three
 # finetunes of ~8 min, two at a time); study-full adds the paper's
-# ablations on the first dataset (59 min more, measured) and DINO on the other two (~30 min
+# ablations on the first dataset (59 min more, measured before the narrow stage's ~7 min
+# finetune joined them) and DINO on the other two (~30 min
 # more); study-quick: the headline on one dataset (19.6 min from scratch, 2 threads).
 study: env
 	$(PYTHON_BIN) tools/toy_vid_study.py --parts headline memory peers detr

@@ -25,7 +25,7 @@ only (training seed 0), and the report says so. For each dataset the study
 2. trains the single-frame base detector once (step 1 of the two-step recipe);
 3. finetunes SSGA on it with the base frozen (step 2) in every trained variant of the
    ablations: 1, 2, 3, 4 and 8 stages (descending order, matched RoIs), ascending and random
-   order, glimpse RoIs;
+   order, glimpse RoIs, the stage's width (``VARIANTS``);
 4. scores each with ``tools/test.py`` on the ToyVID val videos (``VIDMetric``: all, degraded
    and clean frames), the 4-stage model also at delta 0.9 / 0.8 / 0.7 / 0.5, at delta 0.9 with
    the paper's stop rule (embeddings), with 1..3 stages, and on the val frames cut into
@@ -129,6 +129,8 @@ VARIANTS = {
                     'model.ssga_head.linear_reg=False', 'model.ssga_head.local_features=roi_conv',
                     'model.ssga_head.roi_extractor.roi_layer.output_size=7',
                     'model.ssga_head.roi_extractor.roi_layer.sampling_ratio=2'], ROIS_CFG),
+    'narrow_stage': ('the shipped stage aggregating in 64-d instead of 128 (less than half '
+                     'its FLOPs)', ['model.ssga_head.hidden_dims=64']),
 }
 
 

@@ -815,9 +815,11 @@ def write_report(study_dir: str) -> str:
     out += ['## 8. Stage width', '',
             'The shipped stage aggregates in 128-d with sigma in that width and a linear N_box; '
             'the paper\'s is at the embedding width (256-d, sigma on the combined embedding, '
-            'an MLP N_box) and reads a grouped conv of a 7 x 7 RoI of 2 x 2 samples.', '',
+            'an MLP N_box) and reads a grouped conv of a 7 x 7 RoI of 2 x 2 samples; the narrow '
+            'one is the shipped stage in 64-d.', '',
             variants_table(runs, 'stage', (('lean (shipped)', 'ssga4_all'),
-                                           ('the paper\'s', 'wide_stage_all'))),
+                                           ('the paper\'s', 'wide_stage_all'),
+                                           ('narrow (64-d)', 'narrow_stage_all'))),
             '']
     out += peers_section(runs, study_dir)
     return _write(study_dir, out)
