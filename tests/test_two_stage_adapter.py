@@ -201,6 +201,41 @@ def test_neighbour_embeds_are_the_base_embeddings_of_the_matched_neighbour_boxes
     assert torch.equal(local[~matched], frame.embeds[0][~matched])
 
 
+def test_confident_matches_only_reads_the_neighbour_where_it_scored_at_least_as_high():
+    """confident_matches_only: the memory keeps each box's base score beside it (a proposal's
+    and its re-embedded B_0's alike), and a current object reads its matched neighbour's
+    embedding only where that score is at least its own base score, else its own dE_0."""
+    k = 3
+    model = build('faster_rcnn', num_stages=1, match_iou_thr=0.3, confident_matches_only=True,
+                  adapter=dict(memory_boxes='proposals_and_best', reembed_objects=k),
+                  **NEIGHBOUR_EMBEDS)
+    adapter, head = model.adapter, model.ssga_head
+    _, nb_feats, frame, neighbour = two_frames(adapter)
+    with torch.no_grad():
+        kept = head.remember(nb_feats, neighbour, adapter)
+        best = neighbour.scores[0].topk(k).indices
+        assert torch.equal(kept.scores[0], torch.cat([neighbour.scores[0],
+                                                      neighbour.scores[0, best]]))
+        # the current frame's own objects as its neighbour, scored half as high: they all
+        # match themselves, and none scores as high as the current object any more
+        itself = head.remember(frame.feats, frame, adapter)
+        local = head.matched_embeds(frame.boxes_xyxy, itself, frame.embeds, frame.scores)
+        head.confident_matches_only = False
+        plain = head.matched_embeds(frame.boxes_xyxy, itself, frame.embeds)
+        head.confident_matches_only = True
+        itself.scores = itself.scores / 2
+        lowered = head.matched_embeds(frame.boxes_xyxy, itself, frame.embeds, frame.scores)
+    n = frame.boxes_xyxy.shape[1]
+    assert torch.equal(local, plain)  # every object is its own match, at its own score
+    assert not torch.equal(plain, frame.embeds[0])  # matched B_0 embeddings, not dE_0
+    assert torch.equal(lowered, frame.embeds[0])
+    assert local.shape == (n, adapter.embed_dims)
+    with pytest.raises(ValueError, match='both are needed'):
+        head.matched_embeds(frame.boxes_xyxy, itself, frame.embeds)
+    with pytest.raises(ValueError, match='roi_source'):
+        build('faster_rcnn', confident_matches_only=True, roi_source='glimpse')
+
+
 def test_memory_keeps_the_best_scoring_objects_with_their_box_embeddings():
     """memory_objects=K: remember keeps a frame's K best-scoring boxes B_0 and exactly the
     embeddings the whole frame's would give them; stages match against those only."""
@@ -316,13 +351,13 @@ def test_proposals_and_best_memory_adds_the_best_objects_regressed_boxes():
 
 
 @pytest.mark.parametrize('memory_boxes', ['regressed', 'proposals', 'proposals_and_best'])
-@pytest.mark.parametrize('memory_objects', [None, 5])
-def test_neighbour_embeds_train_and_predict_online(memory_objects, memory_boxes):
+@pytest.mark.parametrize('memory_objects,confident', [(None, False), (5, False), (None, True)])
+def test_neighbour_embeds_train_and_predict_online(memory_objects, confident, memory_boxes):
     adapter = dict(memory_boxes=memory_boxes)
     if memory_boxes == 'proposals_and_best':
         adapter['reembed_objects'] = 4
     model = build('faster_rcnn', memory_objects=memory_objects, adapter=adapter,
-                  **NEIGHBOUR_EMBEDS)
+                  confident_matches_only=confident, **NEIGHBOUR_EMBEDS)
     model.train()
     tracks = [train_sample(5, [3, 4]), train_sample(7, [7, 6])]
     losses = model.loss(torch.randn(2, 3, 3, H, W), tracks)

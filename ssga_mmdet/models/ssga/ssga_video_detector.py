@@ -99,7 +99,10 @@ class SSGAVideoDetector(BaseVideoDetector):
             boxes = [src.boxes_xyxy[i] for src, i in picks]
             embeds = (None if key.embeds is None else
                       _stack_padded([src.embeds[i] for src, i in picks]))
-            neighbours.append(NeighbourFrame(feats, _stack_padded(boxes), embeds))
+            scores = (None if key.scores is None else
+                      _stack_padded([src.scores[i][:, None] for src, i in picks])[..., 0])
+            neighbours.append(NeighbourFrame(feats, _stack_padded(boxes), embeds,
+                                             scores=scores))
         return neighbours
 
     # ---------------------------------------------------------------- inference

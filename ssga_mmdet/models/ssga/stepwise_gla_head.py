@@ -71,6 +71,13 @@ class StepwiseGLAHead(BaseModule):
             config: its RoI is then one of the kind that head was trained on; see the study
             report). Either box is clipped to the image (as REGO clips its glimpses).
         match_iou_thr (float): see ``roi_source``.
+        confident_matches_only (bool): a current object takes its matched neighbour box (its
+            embedding or RoI) only where the base scored that box at least as high as the
+            current object, and its own dE_0 (or glimpse) elsewhere, as where none matches.
+            Why: the past frames are what a degraded frame gains from, but a clean frame's
+            matched past view is often the degraded one (a blurred frame before a sharp
+            one), which has nothing to add; the base's own confidence in each view is the
+            online signal that tells them apart (no per-frame flag). False: the IoU alone.
         ffn_ratio (int), dropout (float), sigma_in_hidden (bool), local_features (str),
             linear_reg (bool): of each stage (see ``GlobalLocalStage``); with
             local_features='base_head' the RoI features are embedded by the adapter's
@@ -132,6 +139,7 @@ class StepwiseGLAHead(BaseModule):
                  alpha: float = 1.0,
                  roi_source: str = 'glimpse',
                  match_iou_thr: float = 0.5,
+                 confident_matches_only: bool = False,
                  memory_objects: Optional[int] = None,
                  ffn_ratio: int = 4,
                  dropout: float = 0.0,
@@ -189,6 +197,10 @@ class StepwiseGLAHead(BaseModule):
         self.alpha = alpha
         self.roi_source = roi_source
         self.match_iou_thr = match_iou_thr
+        self.confident_matches_only = confident_matches_only
+        if confident_matches_only and roi_source != 'matched':
+            raise ValueError('confident_matches_only weighs matched neighbour boxes: needs '
+                             f'roi_source=\'matched\', got {roi_source!r}')
         if memory_objects is not None and memory_objects < 1:
             raise ValueError(f'memory_objects must be >= 1 or None, got {memory_objects}')
         self.memory_objects = memory_objects
@@ -249,10 +261,11 @@ class StepwiseGLAHead(BaseModule):
             if self.memory_objects is not None and self.memory_objects < frame.scores.shape[1]:
                 keep = frame.scores.detach().topk(self.memory_objects, dim=1).indices
             boxes = adapter.memory_boxes_xyxy(frame, keep).detach()
-            if self.local_features != NEIGHBOUR_EMBEDS:
-                return NeighbourFrame(feats, boxes, frame_id=frame_id)
-            return NeighbourFrame(feats, boxes, adapter.box_embeds(frame, keep).detach(),
-                                  frame_id)
+            scores = (adapter.memory_scores(frame, keep).detach()
+                      if self.confident_matches_only else None)
+            embeds = (adapter.box_embeds(frame, keep).detach()
+                      if self.local_features == NEIGHBOUR_EMBEDS else None)
+            return NeighbourFrame(feats, boxes, embeds, frame_id, scores)
 
     def extract_rois(self, feats: Sequence[Tensor], rois: Tensor) -> Tensor:
         """R: (B*N, C, S, S) RoI features of the (B*N, 5) rois on a neighbour's levels."""
@@ -287,6 +300,7 @@ class StepwiseGLAHead(BaseModule):
         with profiled(HEAD):
             embeds, boxes, logits = frame.embeds, frame.boxes, frame.logits
             base_embeds = embeds.detach()  # dE_0: an unmatched object's own reference
+            base_scores = frame.scores.detach()  # (B, N), for confident_matches_only
             boxes_xyxy = frame.boxes_xyxy  # B_0 in pixels, as the adapter gives it
             prev_probs = prev_scores = None  # of stage i - 1, kept for the stop criterion
             weighted = self.stop_on != 'scores'  # the stop weighs objects by their scores
@@ -298,13 +312,14 @@ class StepwiseGLAHead(BaseModule):
                 with profiled(f'{STAGE}{i + 1}'):
                     if self.local_features == NEIGHBOUR_EMBEDS:
                         with profiled(NEIGHBOUR_MATCH):
-                            local = self.matched_embeds(boxes_xyxy, neighbour, base_embeds)
+                            local = self.matched_embeds(boxes_xyxy, neighbour, base_embeds,
+                                                        base_scores)
                     else:
                         with profiled(ROI_EXTRACTION):
                             # clipped to each image's w, h, w, h (B, 1, 4), which both
                             # adapters keep in the frame's state
                             rois = self.neighbour_rois(i, boxes_xyxy, neighbour,
-                                                       frame.state.get('img_wh'))
+                                                       frame.state.get('img_wh'), base_scores)
                             local = self.extract_rois(neighbour.feats, rois)
                             if self.local_features == 'base_head':
                                 with torch.no_grad():  # frozen, and its input needs no grad
@@ -358,31 +373,40 @@ class StepwiseGLAHead(BaseModule):
         return logits if self.temperature == 1.0 else logits / self.temperature
 
     def matched(self, boxes_xyxy: Tensor, neighbour: NeighbourFrame, values: Tensor,
-                fallback: Tensor) -> Tensor:
+                fallback: Tensor, own_scores: Optional[Tensor] = None) -> Tensor:
         """(B, N, F): for each current box (B, N, 4), the row of the neighbour's ``values``
         (B, M, F: its boxes or their embeddings) of its box that overlaps it best, or the
         ``fallback`` row (B, N, F) where that IoU is below ``match_iou_thr`` or the
-        neighbour has no box."""
+        neighbour has no box; with ``confident_matches_only`` also where the neighbour's
+        score of that box is below the current object's (``own_scores`` (B, N))."""
         if neighbour.boxes_xyxy.shape[1] == 0:
             return fallback
         best_iou, best = pairwise_iou(boxes_xyxy.detach(), neighbour.boxes_xyxy).max(-1)
-        return torch.where((best_iou >= self.match_iou_thr)[..., None],
-                           take_rows(values, best), fallback)
+        use = best_iou >= self.match_iou_thr
+        if self.confident_matches_only:
+            if neighbour.scores is None or own_scores is None:
+                raise ValueError('confident_matches_only compares the neighbour\'s and the '
+                                 'current object\'s base scores: both are needed')
+            use = use & (torch.gather(neighbour.scores, 1, best) >= own_scores)
+        return torch.where(use[..., None], take_rows(values, best), fallback)
 
     def matched_embeds(self, boxes_xyxy: Tensor, neighbour: NeighbourFrame,
-                       own_embeds: Tensor) -> Tensor:
+                       own_embeds: Tensor, own_scores: Optional[Tensor] = None) -> Tensor:
         """L_i for 'neighbour_embeds': (B*N, D), the neighbour's embedding (B, M, D) of the
         box matching each current box, the object's own ``own_embeds`` (B, N, D) where none
-        matches."""
-        return self.matched(boxes_xyxy, neighbour, neighbour.embeds, own_embeds).flatten(0, 1)
+        matches (see ``matched``)."""
+        return self.matched(boxes_xyxy, neighbour, neighbour.embeds, own_embeds,
+                            own_scores).flatten(0, 1)
 
     def neighbour_rois(self, stage: int, boxes_xyxy: Tensor, neighbour: NeighbourFrame,
-                       img_wh: Optional[Tensor] = None) -> Tensor:
+                       img_wh: Optional[Tensor] = None,
+                       own_scores: Optional[Tensor] = None) -> Tensor:
         """Boxes where stage ``stage`` looks in the neighbour: (B*N, 5) rois, batch index
         first; clipped to ``img_wh`` (B, 1, 4: w, h, w, h of each image) when given."""
         glimpse = scale_boxes(boxes_xyxy.detach(), self.glimpse_scales[stage])
         if self.roi_source == 'matched':
-            glimpse = self.matched(boxes_xyxy, neighbour, neighbour.boxes_xyxy, glimpse)
+            glimpse = self.matched(boxes_xyxy, neighbour, neighbour.boxes_xyxy, glimpse,
+                                   own_scores)
         if img_wh is not None:
             glimpse = torch.minimum(glimpse.clamp(min=0), img_wh)
         b, n, _ = glimpse.shape

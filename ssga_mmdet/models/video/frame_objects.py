@@ -37,11 +37,13 @@ class NeighbourFrame:
     boxes_xyxy: (B, M, 4) its base boxes B_0 in input pixels (for ``roi_source='matched'``).
     embeds: (B, M, D) the base's embeddings of those boxes (``'neighbour_embeds'`` only).
     frame_id: its frame index in the video (-1 when unknown, e.g. a training reference).
+    scores: (B, M) the base's confidence in each of those boxes (``confident_matches_only``).
     """
     feats: Tuple[Tensor, ...]
     boxes_xyxy: Tensor
     embeds: Optional[Tensor] = None
     frame_id: int = -1
+    scores: Optional[Tensor] = None
 
 
 def take_rows(values: Tensor, index: Tensor) -> Tensor:

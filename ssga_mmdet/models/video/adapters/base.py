@@ -65,6 +65,10 @@ class DetectorAdapter(metaclass=ABCMeta):
         embedding is what predicted B_0 (a DETR query's decoder state)."""
         return frame.embeds if keep is None else take_rows(frame.embeds, keep)
 
+    def memory_scores(self, frame: FrameObjects, keep: Optional[Tensor] = None) -> Tensor:
+        """(B, M): the base's confidence in each of ``memory_boxes_xyxy(frame, keep)``."""
+        return frame.scores if keep is None else take_rows(frame.scores[..., None], keep)[..., 0]
+
     @abstractmethod
     def to_xyxy(self, boxes: Tensor, frame: FrameObjects) -> Tensor:
         """(B, N, 4) boxes in the adapter's parametrisation -> absolute input-pixel x1y1x2y2."""

@@ -315,6 +315,14 @@ class TwoStageAdapter(DetectorAdapter):
         best = take_rows(frame.boxes_xyxy, self.best_objects(frame))
         return torch.cat([proposals, self.embed_boxes(frame, best)], 1)
 
+    def memory_scores(self, frame: FrameObjects, keep: Optional[Tensor] = None) -> Tensor:
+        """(B, M): each memory box's object score, a proposal's and its B_0's alike (the
+        object the head scored from that proposal)."""
+        scores = super().memory_scores(frame, keep)
+        if self.memory_boxes != 'proposals_and_best':
+            return scores
+        return torch.cat([scores, torch.gather(frame.scores, 1, self.best_objects(frame))], 1)
+
     def best_objects(self, frame: FrameObjects) -> Tensor:
         """(B, K) indices of the ``reembed_objects`` best-scoring objects (all, if fewer),
         found once per frame: ``memory_boxes_xyxy`` and ``box_embeds`` both read them."""
