@@ -156,19 +156,20 @@ def fake_runs(root: Path, runs, degraded: dict, clean: dict, maps: dict, stages:
 def test_headline_over_datasets_reports_each_mean_spread_and_targets(tmp_path):
     headline = [run for run, _, _, _ in study.HEADLINE]
     datasets = {'0': '.', '1': 'data_seed1'}
-    # dataset 0: +8 degraded over the base, +6 of it from the past frames; dataset 1: +5 / +2
+    # dataset 0: +8 degraded over the base, +6 of it from the past frames, which cost clean
+    # frames 2 points; dataset 1: +5 / +2, the past frames +1 on clean frames
     fake_runs(tmp_path, headline, {'base': 10.0, 'ssga4_all': 18.0, 'ssga4_single': 12.0},
-              {'base': 40.0, 'ssga4_all': 41.0}, {'ssga4_all': 20.0, 'ssga4_d0.9': 19.9},
-              {'ssga4_d0.9': 3.0})
+              {'base': 40.0, 'ssga4_all': 41.0, 'ssga4_single': 43.0},
+              {'ssga4_all': 20.0, 'ssga4_d0.9': 19.9}, {'ssga4_d0.9': 3.0})
     fake_runs(tmp_path / 'data_seed1', headline,
               {'base': 20.0, 'ssga4_all': 25.0, 'ssga4_single': 23.0},
-              {'base': 40.0, 'ssga4_all': 39.0}, {'ssga4_all': 20.0, 'ssga4_d0.9': 19.6},
-              {'ssga4_d0.9': 2.0})
+              {'base': 40.0, 'ssga4_all': 39.0, 'ssga4_single': 38.0},
+              {'ssga4_all': 20.0, 'ssga4_d0.9': 19.6}, {'ssga4_d0.9': 2.0})
     lines, stats = report.datasets_section(str(tmp_path), dict(datasets=datasets))
     text = '\n'.join(lines)
-    assert '| 0 | 10.0 | 18.0 | +8.0 | +1.0 | +0.0 | +6.0 | +2.0 | 99.5% | 3.00 |' in text
-    assert '| 1 | 20.0 | 25.0 | +5.0 | -1.0 | +0.0 | +2.0 | +3.0 | 98.0% | 2.00 |' in text
-    assert '| mean | 15.0 | 21.5 | +6.5 | +0.0 | +0.0 | +4.0 | +2.5 | 98.8% | 2.50 |' in text
+    assert '| 0 | 10.0 | 18.0 | +8.0 | +1.0 | +0.0 | +6.0 | -2.0 | +2.0 | 99.5% | 3.00 |' in text
+    assert '| 1 | 20.0 | 25.0 | +5.0 | -1.0 | +0.0 | +2.0 | +1.0 | +3.0 | 98.0% | 2.00 |' in text
+    assert '| mean | 15.0 | 21.5 | +6.5 | +0.0 | +0.0 | +4.0 | -0.5 | +2.5 | 98.8% | 2.50 |' in text
     assert stats['gain_degraded'][1] == pytest.approx(2.1213, abs=1e-3)  # std of 8 and 5
     verdicts = [row for row in text.splitlines() if row.startswith('| past frames') or
                 row.startswith('| +SSGA - base') or row.startswith('| delta 0.9 keeps')]

@@ -148,6 +148,7 @@ def headline(runs: Runs, base: str = 'base', model: str = 'ssga4') -> dict:
         gain_degraded=ssga['degraded'] - base['degraded'],
         gain_clean=ssga['clean'] - base['clean'], gain_all=ssga['all'] - base['all'],
         past_gain=ssga['degraded'] - single['degraded'],
+        past_gain_clean=ssga['clean'] - single['clean'],
         single_gain_degraded=single['degraded'] - base['degraded'],
         keep=runs.metric(f'{model}_d0.9') / runs.metric(f'{model}_all'),
         stages=runs.stages(f'{model}_d0.9'))
@@ -165,6 +166,7 @@ HEADLINE_COLUMNS = (('base AP50 degraded', 'base_degraded', '{:.1f}'),
                     ('+SSGA - base: degraded', 'gain_degraded', '{:+.1f}'),
                     ('clean', 'gain_clean', '{:+.1f}'), ('all', 'gain_all', '{:+.1f}'),
                     ('past frames - none: degraded', 'past_gain', '{:+.1f}'),
+                    ('clean', 'past_gain_clean', '{:+.1f}'),
                     ('no past frames - base: degraded', 'single_gain_degraded', '{:+.1f}'),
                     ('delta 0.9: mAP kept', 'keep', '{:.1%}'),
                     ('delta 0.9: stages', 'stages', '{:.2f}'))
