@@ -7,6 +7,7 @@ detector (not a submodule: the detector's parameters are registered once, by the
 from abc import ABCMeta, abstractmethod
 from typing import Dict, List, Optional, Sequence, Tuple
 
+import torch
 from mmdet.structures import DetDataSample
 from mmengine.structures import InstanceData
 from torch import Tensor, nn
@@ -67,7 +68,7 @@ class DetectorAdapter(metaclass=ABCMeta):
 
     def memory_scores(self, frame: FrameObjects, keep: Optional[Tensor] = None) -> Tensor:
         """(B, M): the base's confidence in each of ``memory_boxes_xyxy(frame, keep)``."""
-        return frame.scores if keep is None else take_rows(frame.scores[..., None], keep)[..., 0]
+        return frame.scores if keep is None else torch.gather(frame.scores, 1, keep)
 
     @abstractmethod
     def to_xyxy(self, boxes: Tensor, frame: FrameObjects) -> Tensor:

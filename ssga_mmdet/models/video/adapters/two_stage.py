@@ -453,8 +453,8 @@ def decode_xywh_deltas(coder: DeltaXYWHBBoxCoder, boxes: Tensor, deltas: Tensor,
     """(B, N, 4) x1y1x2y2 boxes moved by (B, N, 4) class-agnostic deltas and clipped to each
     image (``img_wh`` (B, 1, 4): w, h, w, h): ``coder.decode(boxes[b], deltas[b],
     max_shape=...)`` of every image at once, mmdet's ``delta2bbox`` operation by operation
-    (the same numbers): one stage's box conversion in a third of the ops, without the
-    per-image calls and the conversions of the coder's tuples and box types."""
+    (the same numbers): one stage's box conversion without the per-image calls and the
+    conversions of the coder's tuples and box types, most of its ops on the CPU."""
     d = deltas * deltas.new_tensor(coder.stds) + deltas.new_tensor(coder.means)
     pxy = (boxes[..., :2] + boxes[..., 2:]) * 0.5
     pwh = boxes[..., 2:] - boxes[..., :2]
