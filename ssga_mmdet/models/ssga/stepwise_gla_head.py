@@ -22,7 +22,7 @@ from mmdet.structures.bbox import bbox_overlaps
 from mmengine.model import BaseModule
 from torch import Tensor, nn
 
-from ..video.frame_objects import FrameObjects, NeighbourFrame, take_rows
+from ..video.frame_objects import FrameObjects, NeighbourFrame, batched_rois, take_rows
 from .global_local_stage import NEIGHBOUR_EMBEDS, GlobalLocalStage, profiled
 from ..video.roi_sampler import GatherRoIAlign, one_pixel_table
 
@@ -300,7 +300,8 @@ class StepwiseGLAHead(BaseModule):
         with profiled(HEAD):
             embeds, boxes, logits = frame.embeds, frame.boxes, frame.logits
             base_embeds = embeds.detach()  # dE_0: an unmatched object's own reference
-            base_scores = frame.scores.detach()  # (B, N), for confident_matches_only
+            # (B, N): what a neighbour's score is compared with (confident_matches_only)
+            base_scores = frame.scores.detach() if self.confident_matches_only else None
             boxes_xyxy = frame.boxes_xyxy  # B_0 in pixels, as the adapter gives it
             prev_probs = prev_scores = None  # of stage i - 1, kept for the stop criterion
             weighted = self.stop_on != 'scores'  # the stop weighs objects by their scores
@@ -409,9 +410,7 @@ class StepwiseGLAHead(BaseModule):
                                    own_scores)
         if img_wh is not None:
             glimpse = torch.minimum(glimpse.clamp(min=0), img_wh)
-        b, n, _ = glimpse.shape
-        batch_idx = torch.arange(b, device=glimpse.device, dtype=glimpse.dtype)
-        return torch.cat([batch_idx.repeat_interleave(n)[:, None], glimpse.reshape(-1, 4)], 1)
+        return batched_rois(glimpse)
 
     def similarity(self, current: tuple, previous: tuple) -> Tensor:
         """(B, N) how alike each object's outputs of this stage and of the previous one are,

@@ -56,3 +56,11 @@ def take_rows(values: Tensor, index: Tensor) -> Tensor:
     if b > 1:
         index = index + torch.arange(b, device=index.device)[:, None] * n
     return values.reshape(b * n, f).index_select(0, index.flatten()).view(b, -1, f)
+
+
+def batched_rois(boxes: Tensor) -> Tensor:
+    """(B*N, 5) rois, batch index first, of each image's (B, N, 4) boxes: mmdet's ``bbox2roi``
+    for images with equally many boxes, without its per-image list."""
+    b, n, _ = boxes.shape
+    batch_idx = torch.arange(b, device=boxes.device, dtype=boxes.dtype)
+    return torch.cat([batch_idx.repeat_interleave(n)[:, None], boxes.reshape(-1, 4)], 1)

@@ -39,7 +39,7 @@ from mmdet.structures.bbox import bbox2roi, get_box_tensor
 from mmengine.structures import InstanceData
 from torch import Tensor, nn
 
-from ..frame_objects import FrameObjects, take_rows
+from ..frame_objects import FrameObjects, batched_rois, take_rows
 from ..roi_sampler import GatherRoIAlign
 from .base import DetectorAdapter
 
@@ -338,8 +338,7 @@ class TwoStageAdapter(DetectorAdapter):
         features, without gradient."""
         b, n, _ = boxes.shape
         with torch.no_grad():
-            batch_idx = torch.arange(b, dtype=boxes.dtype, device=boxes.device)
-            rois = torch.cat([batch_idx.repeat_interleave(n)[:, None], boxes.flatten(0, 1)], 1)
+            rois = batched_rois(boxes.detach())
             if self._box_roi_align is None:
                 roi_feats = self.roi_features(frame.feats, rois)
             else:
