@@ -69,6 +69,14 @@ def test_memory_variant_is_the_shipped_model_with_every_box_re_embedded():
         == {k: v for k, v in shipped.items() if k not in ('memory_boxes', 'reembed_objects')}
 
 
+def test_ungated_variant_is_the_shipped_model_reading_every_match():
+    shipped, ungated = ssga_cfg([]).model.ssga_head, ssga_cfg(
+        study.VARIANTS['ungated_match'][1]).model.ssga_head
+    assert shipped.confident_matches_only is True and ungated.confident_matches_only is False
+    assert {k: v for k, v in ungated.items() if k != 'confident_matches_only'} \
+        == {k: v for k, v in shipped.items() if k != 'confident_matches_only'}
+
+
 def test_single_frame_videos(tmp_path):
     src = dict(videos=[dict(id=1, name='v')], categories=[],
                images=[dict(id=i, video_id=1, frame_id=i - 10, file_name=f'{i}.jpg')

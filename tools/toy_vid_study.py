@@ -101,7 +101,8 @@ def order_options(order: str) -> list:
 # config they apply to when not SSGA_CFG])
 VARIANTS = {
     'ssga4': ('4 stages, descending, the matched neighbour boxes\' embeddings kept from when '
-              'the neighbour was current (the shipped config)', []),
+              'the neighbour was current, read where the base scored the match at least as '
+              'high as the current object (the shipped config)', []),
     'ssga1': ('1 stage', stages_options(1)),
     'ssga2': ('2 stages', stages_options(2)),
     'ssga3': ('3 stages', stages_options(3)),
@@ -112,7 +113,10 @@ VARIANTS = {
                      'the base box head in every stage (the enlarged current box where none '
                      'matches)', [], ROIS_CFG),
     'glimpse': ('glimpse RoIs (the enlarged current box, the paper\'s), base box head',
-                ['model.ssga_head.roi_source=glimpse'], ROIS_CFG),
+                ['model.ssga_head.roi_source=glimpse',
+                 'model.ssga_head.confident_matches_only=False'], ROIS_CFG),
+    'ungated_match': ('every matched neighbour box read, whatever the base scored it',
+                      ['model.ssga_head.confident_matches_only=False']),
     'rois_labels': ('stage labels from the proposals', ['model.adapter.stage_targets=rois']),
     'memory_regressed': ('the memory of every object\'s B_0 re-embedded, not the proposals '
                          'and the best objects\' B_0',

@@ -22,6 +22,7 @@ model = dict(
     ssga_head=dict(
         local_features='roi_conv',
         roi_source='glimpse',  # the Faster R-CNN's matched RoIs are not measured on DINO
+        confident_matches_only=False,  # it gates matched boxes: a glimpse has none
         roi_extractor=dict(roi_layer=dict(output_size=5, sampling_ratio=1), out_channels=128,
                            featmap_strides=[8, 16, 32])))
 optim_wrapper = dict(optimizer=dict(lr=1e-4))

@@ -50,6 +50,13 @@ model = dict(
         # ablations: "matched_rois", "glimpse", "roi_conv").
         local_features='neighbour_embeds',
         roi_source='matched',
+        # A current object reads its matched neighbour only where the base scored that box at
+        # least as high as the object itself (its own dE_0 elsewhere): a clean frame's match
+        # is often its degraded past view, which has nothing to add. Read ungated, the past
+        # frames cost clean-frame AP50 on most generated datasets nobody tuned on; gated, they
+        # did not, for a little degraded-frame AP50 (issue 16's notes; study-full's
+        # 'ungated_match' ablation).
+        confident_matches_only=True,
         roi_extractor=None,
         ffn_ratio=2,
         # T = 2: the stages learn to sharpen the base's class probabilities on the training

@@ -787,7 +787,9 @@ def write_report(study_dir: str) -> str:
     out += ['## 6. What stage i reads of the neighbour', '',
             'The shipped model reads the base box head\'s embedding of the neighbour\'s base box '
             'that overlaps the current box best, kept from when the neighbour was the current '
-            'frame (the current object\'s own embedding where no box reaches IoU 0.5); '
+            'frame (the current object\'s own embedding where no box reaches IoU 0.5, or '
+            'where the base scored the neighbour\'s box lower than the current object: '
+            '`ungated_match` reads every match); '
             '`matched_rois` embeds the same boxes again in every stage from the neighbour\'s '
             'feature maps (the enlarged current box where none matches); `glimpse` embeds the '
             'enlarged current box (the paper\'s RoI).', '',
@@ -796,6 +798,7 @@ def write_report(study_dir: str) -> str:
                     runs.metric(run, 'bbox_mAP_75'), runs.metric(run, 'bbox_mAP_50', 'degraded'),
                     runs.metric(run, 'bbox_mAP_50', 'clean')]
                    for label, run in (('matched boxes, kept embeddings (shipped)', 'ssga4_all'),
+                                      ('the same, every match read', 'ungated_match_all'),
                                       ('matched RoIs, embedded per stage', 'matched_rois_all'),
                                       ('glimpse RoIs, embedded per stage', 'glimpse_all'))]),
             '']
