@@ -82,11 +82,11 @@ Models:
   - Task: Video Object Detection
     Dataset: ToyVID
     Metrics:
-      box AP: 25.2
-      box AP@0.5: 40.9
-      box AP@0.5 (degraded frames): 33.1
-      box AP@0.5 (clean frames): 44.6
-      VID AP@0.5: 41.1
+      box AP: 24.8
+      box AP@0.5: 39.5
+      box AP@0.5 (degraded frames): 31.7
+      box AP@0.5 (clean frames): 42.8
+      VID AP@0.5: 39.8
   Weights: not released
 - Name: ssga_faster-rcnn_r50_fpn_8xb1-7e_imagenetvid
   In Collection: SSGA-Net
