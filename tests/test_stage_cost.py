@@ -2,7 +2,8 @@
 weighted gather (against mmdet's extractor with mmcv's op) over levels copied channel-last as
 2-D transposes, the S x S grouped conv as a batched matmul (against nn.Conv2d), the neighbour
 match's IoU and row picking (against mmdet's bbox_overlaps and torch.gather), the batched box
-decoding (against the coder's own), the cached stop criterion (against recomputing every
+decoding and regression of the base boxes B_0 (against the coder's own and the head's
+regress_by_class), the cached stop criterion (against recomputing every
 stage's outputs); padded objects change nothing for the others, glimpses stay in the image, and the
 benchmark's breakdown names every part."""
 import copy
@@ -20,7 +21,7 @@ import ssga_mmdet  # noqa: F401
 from ssga_mmdet.models.ssga.global_local_stage import (GlobalLocalStage, RoIProjection,
                                                        cross_attention, profiled)
 from ssga_mmdet.models.ssga.stepwise_gla_head import pairwise_iou
-from ssga_mmdet.models.video.adapters.two_stage import decode_xywh_deltas
+from ssga_mmdet.models.video.adapters.two_stage import TwoStageAdapter, decode_xywh_deltas
 from ssga_mmdet.models.video.frame_objects import take_rows
 from ssga_mmdet.models.video.roi_sampler import (GatherRoIAlign, channel_last_copy,
                                                  one_pixel_table, pixel_table)
@@ -176,6 +177,26 @@ def test_batched_box_decoding_is_the_coders_own_per_image(coder):
         assert (got[..., 2] <= img_wh[..., 0]).all() and (got[..., 2] == 56).any()
     else:
         assert (got < 0).any()
+
+
+@pytest.mark.parametrize('class_agnostic', [False, True])
+def test_batched_base_boxes_are_the_heads_own_regress_by_class(class_agnostic):
+    head = MODELS.build(dict(type='Shared2FCBBoxHead', in_channels=4, fc_out_channels=8,
+                             roi_feat_size=2, num_classes=5, reg_class_agnostic=class_agnostic))
+    gen = torch.Generator().manual_seed(3)
+    n = 30
+    rois = random_rois(2 * n, 1, 60, gen)
+    rois[:, 0] = torch.arange(2).repeat_interleave(n)
+    cls_score = torch.randn(2 * n, 6, generator=gen)
+    bbox_pred = torch.randn(2 * n, 4 if class_agnostic else 20, generator=gen) * 2
+    metas = [dict(img_shape=(40, 56)), dict(img_shape=(64, 48))]
+    img_wh = torch.tensor([[[56., 40., 56., 40.]], [[48., 64., 48., 64.]]])
+    got = TwoStageAdapter._regress(head, rois, cls_score, bbox_pred, n, metas, img_wh)
+    labels = cls_score[:, :-1].argmax(1)
+    for b in range(2):
+        rows = slice(b * n, (b + 1) * n)
+        expected = head.regress_by_class(rois[rows, 1:], labels[rows], bbox_pred[rows], metas[b])
+        assert torch.equal(got[b], expected)
 
 
 def test_roi_projection_is_the_grouped_conv_with_the_same_parameters():

@@ -296,7 +296,8 @@ class StepwiseGLAHead(BaseModule):
         if delta is not None and delta < self.least_agreement:
             neighbours = neighbours[:1]  # every frame would stop after the first stage
         valid = frame.state.get('valid')
-        padding = None if valid is None else ~valid
+        # checked once per frame, not in every stage: a batch without padding has no mask
+        padding = None if valid is None or bool(valid.all()) else ~valid
         with profiled(HEAD):
             embeds, boxes, logits = frame.embeds, frame.boxes, frame.logits
             base_embeds = embeds.detach()  # dE_0: an unmatched object's own reference

@@ -129,22 +129,30 @@ class GatherRoIAlign(nn.Module):
         c = feats[0].shape[1]
         if not len(rois):
             return feats[0].new_zeros(0, sh, sw, c).permute(0, 3, 1, 2)
-        # per level: spatial scale, width, height, first row in the pixel table
-        sizes = [(f.shape[0], f.shape[3], f.shape[2]) for f in feats]
-        starts = [0]
-        for b, w, h in sizes[:-1]:
-            starts.append(starts[-1] + b * h * w)
-        table_rows = [[1 / s, w, h, start] for s, (_, w, h), start in
-                      zip(self.strides, sizes, starts)]
-        per_level = rois.new_tensor(table_rows, dtype=torch.float64)  # exact integers
-        levels = self.map_levels(rois) if len(feats) > 1 else None
-        level = per_level[0].expand(len(rois), 4) if levels is None else per_level[levels]
-        wh = level[:, 1:3].long()
-        first = level[:, 3].long() + rois[:, 0].long() * wh.prod(1)
-        idx, weights = self.bilinear_bags(rois, level[:, :1].to(rois.dtype),
-                                          level[:, 1:3].to(rois.dtype), first)
+        table = self.level_table(feats, rois.device)
+        level = (table[self.map_levels(rois)] if len(feats) > 1
+                 else table[0].expand(len(rois), 5))
+        # the pixel-table row where each roi's image starts on its level (exact in float64)
+        first = (level[:, 4] + rois[:, 0] * level[:, 3]).long()
+        level = level[:, :3].to(rois.dtype)  # spatial scale, width, height
+        idx, weights = self.bilinear_bags(rois, level[:, :1], level[:, 1:], first)
         out = weighted_gather(pixel_table(feats), idx, weights)
         return out.view(len(rois), sh, sw, c).permute(0, 3, 1, 2)
+
+    def level_table(self, feats: Sequence[Tensor], device: torch.device) -> Tensor:
+        """(L, 5) float64, per level: spatial scale, width, height, pixels per image and the
+        level's first row in the pixel table (exact integers); kept while the feature
+        shapes stay the same, as they do frame after frame of a video."""
+        key = (tuple(f.shape for f in feats), device)
+        if getattr(self, '_level_key', None) != key:
+            rows, start = [], 0
+            for stride, f in zip(self.strides, feats):
+                b, _, h, w = f.shape
+                rows.append([1 / stride, w, h, h * w, start])
+                start += b * h * w
+            self._level_key = key
+            self._level_rows = torch.tensor(rows, dtype=torch.float64, device=device)
+        return self._level_rows
 
     def bilinear_bags(self, rois: Tensor, scale: Tensor, wh: Tensor,
                       first: Tensor) -> Tuple[Tensor, Tensor]:
@@ -160,42 +168,45 @@ class GatherRoIAlign(nn.Module):
         extent = boxes[:, 2:] - start
         if not self.aligned:  # mmcv's legacy mode: rois at least one pixel wide
             extent = extent.clamp(min=1)
-        if self.sampling_ratio > 0:
-            counts = torch.full_like(extent, self.sampling_ratio)
-        else:  # mmcv: ceil(roi extent / bins) samples per bin along each axis
-            counts = torch.ceil(extent / size)
-        r = max(int(counts.max()), 1)
-        idx, wts = _axis_samples(start, extent / size, size, counts, r, wh)  # (M, 2, S, r, 2)
+        counts = None if self.sampling_ratio > 0 else torch.ceil(extent / size)
+        r = self.sampling_ratio or max(int(counts.max()), 1)
+        # x then y, each (M, S*r, 2), contiguous: the combinations below read them as views
+        (x_idx, y_idx), (x_wts, y_wts) = _axis_samples(
+            start.t(), (extent / size).t(), size, None if counts is None else counts.t(), r,
+            wh.t())
         m = len(rois)
         # (M, Sy, Sx, ry, 2, rx, 2): every sample's 4 corners, x and y
-        rows = first.view(m, 1, 1, 1) + idx[:, 1] * wh[:, :1].long().view(m, 1, 1, 1)
-        idx = rows.view(m, size, 1, r, 2, 1, 1) + idx[:, 0].reshape(m, 1, size, 1, 1, r, 2)
-        wts = (wts[:, 1].reshape(m, size, 1, r, 2, 1, 1)
-               * wts[:, 0].reshape(m, 1, size, 1, 1, r, 2))
-        return idx.reshape(m * size * size, 4 * r * r), wts.reshape(m * size * size, 4 * r * r)
+        rows = first.view(m, 1, 1) + y_idx * wh[:, :1].long().view(m, 1, 1)
+        idx = rows.view(m, size, 1, r, 2, 1, 1) + x_idx.view(m, 1, size, 1, 1, r, 2)
+        wts = y_wts.view(m, size, 1, r, 2, 1, 1) * x_wts.view(m, 1, size, 1, 1, r, 2)
+        return idx.view(m * size * size, 4 * r * r), wts.view(m * size * size, 4 * r * r)
 
 
-def _axis_samples(start: Tensor, bin_size: Tensor, bins: int, counts: Tensor, r: int,
-                  length: Tensor):
-    """Along the axes of a level ``length`` (M, A) pixels long: for (M, A) roi starts, bin
-    sizes and sample counts per bin (at most r), the two neighbouring pixel indices of each
-    of the r sample slots of each bin and their bilinear weights divided by the count,
-    (M, A, bins, r, 2) each; weights are zero for the slots beyond an RoI's count and for
-    samples more than one pixel outside the map, as in mmcv's ``bilinear_interpolate``."""
+def _axis_samples(start: Tensor, bin_size: Tensor, bins: int, counts: Optional[Tensor],
+                  r: int, length: Tensor):
+    """Along the axes of a level ``length`` (A, M) pixels long: for (A, M) roi starts, bin
+    sizes and sample counts per bin (None: r everywhere; else at most r), the two
+    neighbouring pixel indices of each of the r sample slots of each bin and their bilinear
+    weights divided by the count, (A, M, bins * r, 2) each; weights are zero for the slots
+    beyond an RoI's count and for samples more than one pixel outside the map, as in mmcv's
+    ``bilinear_interpolate``."""
     slot = torch.arange(r, device=start.device, dtype=start.dtype)
-    counts = counts[..., None, None]  # (M, A, 1, 1)
-    steps = (torch.arange(bins, device=start.device, dtype=start.dtype)[:, None]
-             + (slot + 0.5) / counts.clamp(min=1))  # (M, A, bins, r)
-    pos = start[..., None, None] + steps * bin_size[..., None, None]
-    last = length[..., None, None] - 1
-    inside = ((pos >= -1.0) & (pos <= last + 1) & (slot < counts)).to(pos.dtype)
-    inside = inside / counts.clamp(min=1)
+    bin_start = torch.arange(bins, device=start.device, dtype=start.dtype)[:, None]
+    if counts is None:  # (bins * r,) the same slots for every roi
+        steps, share = (bin_start + (slot + 0.5) / r).flatten(), 1.0 / r
+    else:  # (A, M, bins * r): each roi's own count per axis
+        per_bin = counts[..., None, None].clamp(min=1)
+        steps = (bin_start + (slot + 0.5) / per_bin).flatten(-2)
+        share = ((slot < counts[..., None]) / counts[..., None].clamp(min=1)).repeat(1, 1, bins)
+    pos = start[..., None] + steps * bin_size[..., None]  # (A, M, bins * r)
+    last = length[..., None] - 1
+    share = ((pos >= -1.0) & (pos <= last + 1)) * share
     pos = pos.clamp(min=0)
     low = torch.minimum(pos.floor(), last)  # mmcv: at the last pixel both corners are it,
     before_last = low < last  # with weights 1 and 0
-    frac = (pos - low) * before_last * inside
+    frac = (pos - low) * before_last * share
     idx = torch.stack([low, low + before_last], -1).long()
-    wts = torch.stack([inside - frac, frac], -1)
+    wts = torch.stack([share - frac, frac], -1)
     return idx, wts
 
 

@@ -23,6 +23,7 @@ head's loss on targets from the detector's R-CNN assigner and sampler (the last 
 stage's train_cfg for Cascade), applied to the boxes ``stage_targets`` names.
 """
 import copy
+import functools
 import math
 from typing import Dict, List, Optional, Sequence, Tuple
 
@@ -243,25 +244,25 @@ class TwoStageAdapter(DetectorAdapter):
             valid.append(torch.arange(n, device=p.device) < c)
         b = len(proposals)
         rois = bbox2roi(padded)  # (B*N, 5)
+        shapes = [m['img_shape'] for m in metas]  # (h, w) of each image before padding
+        # (B, 1, 4): w, h, w, h of each image, what boxes are clipped to
+        img_wh = rois.new_tensor([[[s[1], s[0], s[1], s[0]]] for s in shapes])
         logit_sum = None
         for stage, (_, head) in enumerate(self._stages[:-1]):  # Cascade's _refine_roi
             cls_score, bbox_pred = head(self._roi_feats(stage, feats, rois))
             logit_sum = cls_score if logit_sum is None else logit_sum + cls_score
-            boxes = self._regress(head, rois, cls_score, bbox_pred, n, metas)
+            boxes = self._regress(head, rois, cls_score, bbox_pred, n, metas, img_wh)
             rois = torch.cat([rois[:, :1], boxes.flatten(0, 1)], 1)
 
         head = self.head
         embeds = shared_fc_features(head, self._roi_feats(len(self._stages) - 1, feats, rois))
         cls_score, bbox_pred = head.fc_cls(embeds), head.fc_reg(embeds)
         ensemble = cls_score if logit_sum is None else (logit_sum + cls_score) / len(self._stages)
-        boxes = self._regress(head, rois, ensemble, bbox_pred, n, metas)
-        shapes = [m['img_shape'] for m in metas]  # (h, w) of each image before padding
+        boxes = self._regress(head, rois, ensemble, bbox_pred, n, metas, img_wh)
         state = dict(
             rois=rois[:, 1:].view(b, n, 4), base_deltas=bbox_pred.view(b, n, -1),
             logit_sum=None if logit_sum is None else logit_sum.view(b, n, -1),
-            valid=torch.stack(valid), img_shapes=shapes,
-            # (B, 1, 4): w, h, w, h of each image, what boxes are clipped to
-            img_wh=rois.new_tensor([[[s[1], s[0], s[1], s[0]]] for s in shapes]))
+            valid=torch.stack(valid), img_shapes=shapes, img_wh=img_wh)
         logits = cls_score.view(b, n, -1)
         return FrameObjects(feats=tuple(feats), embeds=embeds.view(b, n, -1), boxes=boxes,
                             boxes_xyxy=boxes, logits=logits, scores=self.scores(logits),
@@ -269,13 +270,22 @@ class TwoStageAdapter(DetectorAdapter):
 
     @staticmethod
     def _regress(head: ConvFCBBoxHead, rois: Tensor, cls_score: Tensor, bbox_pred: Tensor,
-                 n: int, metas: List[dict]) -> Tensor:
+                 n: int, metas: List[dict], img_wh: Tensor) -> Tensor:
         """(B*N, 5) rois regressed by the deltas of their best foreground class, clipped:
-        (B, N, 4), without gradient (Cascade R-CNN refines its rois under no_grad)."""
+        (B, N, 4), without gradient (Cascade R-CNN refines its rois under no_grad). The
+        head's ``regress_by_class`` of each image; with mmdet's DeltaXYWHBBoxCoder the same
+        numbers for the whole batch at once (``decode_xywh_deltas``), a few ops instead of
+        the coder's per-image dozens."""
         labels = cls_score[:, :-1].argmax(1)
-        return torch.stack([
-            get_box_tensor(head.regress_by_class(r[:, 1:], lab, d, meta)) for r, lab, d, meta in
-            zip(rois.split(n), labels.split(n), bbox_pred.split(n), metas)]).detach()
+        if type(head.bbox_coder) is not DeltaXYWHBBoxCoder:
+            return torch.stack([
+                get_box_tensor(head.regress_by_class(r[:, 1:], lab, d, meta)) for r, lab, d, meta
+                in zip(rois.split(n), labels.split(n), bbox_pred.split(n), metas)]).detach()
+        if not head.reg_class_agnostic:  # the best class's 4 deltas of each roi
+            offsets = torch.arange(len(labels), device=labels.device) * head.num_classes
+            bbox_pred = bbox_pred.reshape(-1, 4).index_select(0, offsets + labels)
+        return decode_xywh_deltas(head.bbox_coder, rois[:, 1:].view(-1, n, 4),
+                                  bbox_pred.view(-1, n, 4), img_wh).detach()
 
     def roi_features(self, feats: Tuple[Tensor, ...], rois: Tensor) -> Tensor:
         """(R, 5) rois -> (R, C, S, S), the RoI features the (last) bbox head reads."""
@@ -454,7 +464,9 @@ def decode_xywh_deltas(coder: DeltaXYWHBBoxCoder, boxes: Tensor, deltas: Tensor,
     max_shape=...)`` of every image at once, mmdet's ``delta2bbox`` operation by operation
     (the same numbers): one stage's box conversion without the per-image calls and the
     conversions of the coder's tuples and box types, most of its ops on the CPU."""
-    d = deltas * deltas.new_tensor(coder.stds) + deltas.new_tensor(coder.means)
+    d = deltas * coder_constant(tuple(coder.stds), deltas.dtype, deltas.device)
+    if any(coder.means):  # + 0 changes no number
+        d = d + coder_constant(tuple(coder.means), deltas.dtype, deltas.device)
     pxy = (boxes[..., :2] + boxes[..., 2:]) * 0.5
     pwh = boxes[..., 2:] - boxes[..., :2]
     dxy_wh = pwh * d[..., :2]
@@ -470,6 +482,14 @@ def decode_xywh_deltas(coder: DeltaXYWHBBoxCoder, boxes: Tensor, deltas: Tensor,
     if coder.clip_border:
         decoded = torch.minimum(decoded.clamp(min=0), img_wh)
     return decoded
+
+
+@functools.lru_cache(maxsize=16)
+def coder_constant(values: Tuple[float, ...], dtype: torch.dtype,
+                   device: torch.device) -> Tensor:
+    """A coder's target means or stds as a tensor, made once per dtype and device instead of
+    at every decoding (never written to)."""
+    return torch.tensor(values, dtype=dtype, device=device)
 
 
 def check_bbox_head(head: nn.Module) -> None:
