@@ -69,7 +69,7 @@ def channel_last_copy(feats: Sequence[Tensor]) -> Tensor:
     out = feats[0].new_empty(rows, c)
     start = 0
     for f in feats:
-        b, _, h, w = f.shape
+        h, w = f.shape[2:]
         for image in f:  # (C, h, w)
             out[start:start + h * w].copy_(image.reshape(c, h * w).t())
             start += h * w
@@ -178,12 +178,13 @@ class GatherRoIAlign(nn.Module):
         extent = boxes[:, 2:] - start
         if not self.aligned:  # mmcv's legacy mode: rois at least one pixel wide
             extent = extent.clamp(min=1)
-        counts = None if self.sampling_ratio > 0 else torch.ceil(extent / size)
+        bin_size = extent / size
+        # mmcv's adaptive count: ceil(roi extent / bins) samples per bin along each axis
+        counts = None if self.sampling_ratio > 0 else torch.ceil(bin_size)
         r = self.sampling_ratio or max(int(counts.max()), 1)
         # x then y, each (M, S*r, 2), contiguous: the combinations below read them as views
         (x_idx, y_idx), (x_wts, y_wts) = _axis_samples(
-            start.t(), (extent / size).t(), size, None if counts is None else counts.t(), r,
-            wh.t())
+            start.t(), bin_size.t(), size, None if counts is None else counts.t(), r, wh.t())
         m = len(rois)
         # (M, Sy, Sx, ry, 2, rx, 2): every sample's 4 corners, x and y
         rows = first.view(m, 1, 1) + y_idx * wh[:, :1].long().view(m, 1, 1)
