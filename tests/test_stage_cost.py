@@ -24,7 +24,7 @@ from ssga_mmdet.models.ssga.stepwise_gla_head import pairwise_iou
 from ssga_mmdet.models.video.adapters.two_stage import TwoStageAdapter, decode_xywh_deltas
 from ssga_mmdet.models.video.frame_objects import take_rows
 from ssga_mmdet.models.video.roi_sampler import (GatherRoIAlign, channel_last_copy,
-                                                 one_pixel_table, pixel_table)
+                                                 one_pixel_table, pixel_table, shared_table)
 
 sys.path.insert(0, str(Path(__file__).parent))
 from tiny_models import tiny_detector_cfg  # noqa: E402
@@ -334,6 +334,36 @@ def test_gather_and_mmcv_roi_align_give_the_same_stages():
     for a, b in zip(fast, slow):
         torch.testing.assert_close(a['embeds'], b['embeds'], atol=1e-4, rtol=1e-4)
         torch.testing.assert_close(a['boxes'], b['boxes'], atol=1e-3, rtol=1e-4)
+
+
+def test_a_dropped_frames_table_is_written_over_only_once_no_frame_reads_it():
+    """Each pixel table the memory drops becomes the next frame's (no fresh ~50 MB buffer
+    a frame at R-50 sizes), and the detections are those of fresh tables, frame by frame,
+    across a video boundary."""
+    model = build(num_stages=2)  # the memory holds 2 frames
+    fresh = copy.deepcopy(model)
+    fresh.recycle = lambda entry: None  # every frame's table newly allocated
+    gen = torch.Generator().manual_seed(6)
+    images = torch.randn(7, 3, H, W, generator=gen)
+    tables = []  # frame -> its table's address (each held: no address is freed and reused)
+    for t, image in enumerate(images):
+        video, frame_id = (0, t) if t < 5 else (1, t - 5)
+        metas = []
+        for m in (model, fresh):
+            data = sample()
+            data.set_metainfo(dict(frame_id=frame_id, video_id=video, img_id=t))
+            with torch.no_grad():
+                metas.append(m.predict_frame(image[None], data))
+        got, expected = metas
+        assert torch.equal(got.bboxes, expected.bboxes) and torch.equal(got.scores,
+                                                                        expected.scores)
+        held = [shared_table(entry.feats) for _, entry in model.memory.frames]
+        assert len({h.data_ptr() for h in held}) == len(held)  # no two frames share a table
+        tables.append(held[-1])
+    address = [table.data_ptr() for table in tables]
+    # frame 2 dropped frame 0 from the memory, frame 3 writes over frame 0's table, ...
+    assert address[3] == address[0] and address[4] == address[1]
+    assert len(set(address[:3])) == 3
 
 
 @pytest.mark.parametrize('stop_on', ['predictions', 'embeds', 'scores'])

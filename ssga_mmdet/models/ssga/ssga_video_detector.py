@@ -106,6 +106,12 @@ class SSGAVideoDetector(BaseVideoDetector):
         return neighbours
 
     # ---------------------------------------------------------------- inference
+    _recycled: Optional[NeighbourFrame] = None  # the entry the memory dropped last
+
+    def recycle(self, entry: NeighbourFrame) -> None:
+        """The next frame's ``remember`` writes its pixel table over this dropped entry's."""
+        self._recycled = entry
+
     def detect_frame(self, image: Tensor, data_sample: DetDataSample, frame_id: int,
                      rescale: bool) -> Tuple[InstanceData, NeighbourFrame, dict]:
         frame, current, outputs = self.refine_frame(image, data_sample, frame_id,
@@ -123,7 +129,8 @@ class SSGAVideoDetector(BaseVideoDetector):
         the memory itself is left as it is (``predict_frame`` pushes the frame)."""
         head = self.ssga_head
         frame, _ = self.adapter.frame_objects(self.adapter.extract_feat(image), [data_sample])
-        current = head.remember(frame.feats, frame, self.adapter, frame_id)
+        recycled, self._recycled = self._recycled, None  # written over at most once
+        current = head.remember(frame.feats, frame, self.adapter, frame_id, recycled)
         rng = (random.Random(f'{data_sample.metainfo.get("video_id")}/{frame_id}')
                if self.stage_order == 'random' else None)
         neighbours = self.memory.neighbours(current, frame_id, head.test_stages,

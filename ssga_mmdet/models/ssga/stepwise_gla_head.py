@@ -24,7 +24,7 @@ from torch import Tensor, nn
 
 from ..video.frame_objects import FrameObjects, NeighbourFrame, batched_rois, take_rows
 from .global_local_stage import NEIGHBOUR_EMBEDS, GlobalLocalStage, profiled
-from ..video.roi_sampler import GatherRoIAlign, one_pixel_table
+from ..video.roi_sampler import GatherRoIAlign, one_pixel_table, shared_table
 
 ROI_SOURCES = ('glimpse', 'matched')
 ROI_ALIGNS = ('gather', 'mmcv')
@@ -235,7 +235,8 @@ class StepwiseGLAHead(BaseModule):
         return self.roi_source == 'matched'
 
     def remember(self, feats: Sequence[Tensor], frame: Optional[FrameObjects], adapter,
-                 frame_id: int = -1) -> NeighbourFrame:
+                 frame_id: int = -1,
+                 recycled: Optional[NeighbourFrame] = None) -> NeighbourFrame:
         """What a frame (B images) leaves for the stages of the frames after it, in training
         (the references) and in the test memory alike: only what they read. The sampled
         feature levels (B, C, h, w) of ``feats``, for RoI-reading local features; and of its
@@ -246,11 +247,16 @@ class StepwiseGLAHead(BaseModule):
         ``roi_align='gather'`` the levels are stored channel-last in one buffer (same
         shapes and values, see ``one_pixel_table``), the table every later stage samples
         from, so the conversion happens once per frame instead of once per stage (training
-        batches regroup their references per sample, which copies them anyway)."""
+        batches regroup their references per sample, which copies them anyway).
+        ``recycled``: an entry the memory has dropped, which no frame reads any more; its
+        table, if it has the size, is overwritten with this frame's instead of a new one
+        being allocated (``channel_last_copy`` says why)."""
         with profiled(REMEMBER):
             feats = tuple(f.detach() for f in feats[:self.num_levels])
             if feats and self.gather_roi_align is not None and not self.training:
-                feats = one_pixel_table(feats)
+                spare = None if recycled is None or not recycled.feats else shared_table(
+                    recycled.feats)
+                feats = one_pixel_table(feats, spare)
             if not self.reads_neighbour_boxes:
                 return NeighbourFrame(feats, feats[0].new_zeros(len(feats[0]), 0, 4),
                                       frame_id=frame_id)

@@ -249,12 +249,18 @@ class BaseVideoDetector(BaseModel):
         self.memory.start_frame(video_id, frame_id)
         new_video = self.memory.last_frame_id is None  # reset: boundary or memory.reset()
         results, entry, info = self.detect_frame(image, data_sample, frame_id, rescale)
-        self.memory.push(entry, frame_id)
+        dropped = self.memory.push(entry, frame_id)
+        if dropped is not None:
+            self.recycle(dropped)
         if self.rescoring is not None:
             results = self.rescoring(results, new_video)
         if info:
             data_sample.set_metainfo(info)
         return results
+
+    def recycle(self, entry: object) -> None:
+        """``entry``, what a past frame left, has just left the memory and no frame reads it
+        again: a method may reuse its buffers for the next frame's entry (SSGA does)."""
 
     @abstractmethod
     def detect_frame(self, image: Tensor, data_sample: DetDataSample, frame_id: int,

@@ -40,10 +40,16 @@ class FrameMemory:
                 f'video {video_id}: frame {frame_id} after frame {self.last_frame_id}; online '
                 f'inference needs each video in increasing frame order')
 
-    def push(self, entry: Any, frame_id: int) -> None:
-        """Store what the frame just detected leaves for the next ones."""
+    def push(self, entry: Any, frame_id: int) -> Optional[Any]:
+        """Store what the frame just detected leaves for the next ones. Returns the entry
+        dropped to make room for it (the oldest frame's, or ``entry`` itself with no
+        capacity), which the memory no longer holds, or None."""
+        dropped = None
+        if len(self.frames) == self.capacity:
+            dropped = self.frames[0][1] if self.frames else entry
         self.frames.append((frame_id, entry))
         self.last_frame_id = frame_id
+        return dropped
 
     def neighbours(self, current: Any, frame_id: int, num: int, order: str = 'descending',
                    rng: Optional[random.Random] = None) -> List[Any]:

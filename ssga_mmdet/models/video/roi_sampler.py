@@ -27,11 +27,13 @@ from mmdet.registry import MODELS
 from torch import Tensor, nn
 
 
-def one_pixel_table(feats: Sequence[Tensor]) -> Tuple[Tensor, ...]:
+def one_pixel_table(feats: Sequence[Tensor], out: Optional[Tensor] = None) -> Tuple[Tensor, ...]:
     """The levels (B, C, h_l, w_l) copied into one channel-last buffer, level after level:
     the same shapes and values, returned as views of it, so that ``pixel_table`` reads all
-    of them as one (sum_l B*h_l*w_l, C) table without copying."""
-    buffer = channel_last_copy(feats)
+    of them as one (sum_l B*h_l*w_l, C) table without copying. ``out``: a table no one
+    reads any more (``shared_table`` of a dropped memory entry) to write into when it has
+    the size, dtype and device (see ``channel_last_copy``)."""
+    buffer = channel_last_copy(feats, out)
     views, start = [], 0
     for f in feats:
         b, c, h, w = f.shape
@@ -43,30 +45,42 @@ def one_pixel_table(feats: Sequence[Tensor]) -> Tuple[Tensor, ...]:
 def pixel_table(feats: Sequence[Tensor]) -> Tensor:
     """(sum_l B*h_l*w_l, C): the pixels of every level (B, C, h_l, w_l), channel-last, level
     after level; a view when ``one_pixel_table`` made the levels, else a copy."""
+    table = shared_table(feats)
+    return channel_last_copy(feats) if table is None else table
+
+
+def shared_table(feats: Sequence[Tensor]) -> Optional[Tensor]:
+    """The (sum_l B*h_l*w_l, C) buffer the levels are views of when ``one_pixel_table``
+    made them, else None."""
     c = feats[0].shape[1]
     first = feats[0]
     offset = first.storage_offset()
-    consecutive = all(f.is_contiguous(memory_format=torch.channels_last) for f in feats)
     for f in feats:
-        consecutive = (consecutive and f.untyped_storage().data_ptr()
-                       == first.untyped_storage().data_ptr() and f.storage_offset() == offset)
+        if not (f.is_contiguous(memory_format=torch.channels_last)
+                and f.untyped_storage().data_ptr() == first.untyped_storage().data_ptr()
+                and f.storage_offset() == offset):
+            return None
         offset += f.numel()
     rows = sum(f.numel() for f in feats) // c
-    if consecutive:
-        return first.as_strided((rows, c), (c, 1), first.storage_offset())
-    return channel_last_copy(feats)
+    return first.as_strided((rows, c), (c, 1), first.storage_offset())
 
 
-def channel_last_copy(feats: Sequence[Tensor]) -> Tensor:
+def channel_last_copy(feats: Sequence[Tensor], out: Optional[Tensor] = None) -> Tensor:
     """(sum_l B*h_l*w_l, C): the levels' pixels copied channel-last, level after level, each
     image's level written into its rows of one buffer as the transpose of its (C, h*w)
     matrix: ATen copies a transposed 2-D matrix in cache-sized blocks but a permuted 4-D
     tensor value by value, several times slower on the CPU, and writing in place reads each
-    level once (a concatenation first would copy all of them twice: at R-50 sizes, 256
-    channels at 600x1000, about 50 instead of 80-90 ms a frame)."""
+    level once (a concatenation first would copy all of them twice).
+
+    Into ``out`` when it is a (rows, C) table of the same dtype and device (then returned),
+    else into a new one: a frame's table at R-50 sizes (256 channels at 600x1000, ~50 MB) is
+    fresh memory the system maps page by page on first write, which costs about twice the
+    copy itself."""
     c = feats[0].shape[1]
     rows = sum(f.numel() for f in feats) // c
-    out = feats[0].new_empty(rows, c)
+    if not (out is not None and out.shape == (rows, c) and out.dtype == feats[0].dtype
+            and out.device == feats[0].device and out.is_contiguous()):
+        out = feats[0].new_empty(rows, c)
     start = 0
     for f in feats:
         h, w = f.shape[2:]
