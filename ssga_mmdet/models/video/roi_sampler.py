@@ -196,15 +196,17 @@ class GatherRoIAlign(nn.Module):
         # mmcv's adaptive count: ceil(roi extent / bins) samples per bin along each axis
         counts = None if self.sampling_ratio > 0 else torch.ceil(bin_size)
         r = self.sampling_ratio or max(int(counts.max()), 1)
-        # x then y, each (M, S*r, 2), contiguous: the combinations below read them as views
+        # x then y, each (S*r, 2, M): the rois last, so that every op below runs along them
         (x_idx, y_idx), (x_wts, y_wts) = _axis_samples(
             start.t(), bin_size.t(), size, None if counts is None else counts.t(), r, wh.t())
-        m = len(rois)
-        # (M, Sy, Sx, ry, 2, rx, 2): every sample's 4 corners, x and y
-        rows = first.view(m, 1, 1) + y_idx * wh[:, :1].long().view(m, 1, 1)
-        idx = rows.view(m, size, 1, r, 2, 1, 1) + x_idx.view(m, 1, size, 1, 1, r, 2)
-        wts = y_wts.view(m, size, 1, r, 2, 1, 1) * x_wts.view(m, 1, size, 1, 1, r, 2)
-        return idx.view(m * size * size, 4 * r * r), wts.view(m * size * size, 4 * r * r)
+        m, k = len(rois), 2 * r  # k: a bin's samples and their 2 corners along one axis
+        rows = first + y_idx * wh[:, 0].long()
+        # (Sy, Sx, ky, kx, M): every sample's 4 corners; bag (m, sy, sx) is row m of the
+        # 2-D transpose, its 4 r^2 entries in (ry, y corner, rx, x corner) order
+        idx = rows.view(size, 1, k, 1, m) + x_idx.view(1, size, 1, k, m)
+        wts = y_wts.view(size, 1, k, 1, m) * x_wts.view(1, size, 1, k, m)
+        return (idx.view(-1, m).t().reshape(m * size * size, k * k),
+                wts.view(-1, m).t().reshape(m * size * size, k * k))
 
 
 def _axis_samples(start: Tensor, bin_size: Tensor, bins: int, counts: Optional[Tensor],
@@ -212,26 +214,28 @@ def _axis_samples(start: Tensor, bin_size: Tensor, bins: int, counts: Optional[T
     """Along the axes of a level ``length`` (A, M) pixels long: for (A, M) roi starts, bin
     sizes and sample counts per bin (None: r everywhere; else at most r), the two
     neighbouring pixel indices of each of the r sample slots of each bin and their bilinear
-    weights divided by the count, (A, M, bins * r, 2) each; weights are zero for the slots
+    weights divided by the count, (A, bins * r, 2, M) each; weights are zero for the slots
     beyond an RoI's count and for samples more than one pixel outside the map, as in mmcv's
     ``bilinear_interpolate``."""
     slot = torch.arange(r, device=start.device, dtype=start.dtype)
     bin_start = torch.arange(bins, device=start.device, dtype=start.dtype)[:, None]
-    if counts is None:  # (bins * r,) the same slots for every roi
-        steps, share = (bin_start + (slot + 0.5) / r).flatten(), 1.0 / r
-    else:  # (A, M, bins * r): each roi's own count per axis
-        per_bin = counts[..., None, None].clamp(min=1)
-        steps = (bin_start + (slot + 0.5) / per_bin).flatten(-2)
-        share = ((slot < counts[..., None]) / counts[..., None].clamp(min=1)).repeat(1, 1, bins)
-    pos = start[..., None] + steps * bin_size[..., None]  # (A, M, bins * r)
-    last = length[..., None] - 1
+    start, bin_size, length = start[:, None], bin_size[:, None], length[:, None]  # (A, 1, M)
+    if counts is None:  # (bins * r, 1) the same slots for every roi
+        steps, share = (bin_start + (slot + 0.5) / r).view(-1, 1), 1.0 / r
+    else:  # (A, bins * r, M): each roi's own count per axis
+        counts = counts[:, None]
+        per_bin = counts[:, None].clamp(min=1)  # (A, 1, 1, M)
+        steps = (bin_start[..., None] + (slot[:, None] + 0.5) / per_bin).flatten(1, 2)
+        share = ((slot[:, None] < counts) / counts.clamp(min=1)).repeat(1, bins, 1)
+    pos = start + steps * bin_size  # (A, bins * r, M)
+    last = length - 1
     share = ((pos >= -1.0) & (pos <= last + 1)) * share
     pos = pos.clamp(min=0)
     low = torch.minimum(pos.floor(), last)  # mmcv: at the last pixel both corners are it,
     before_last = low < last  # with weights 1 and 0
     frac = (pos - low) * before_last * share
-    idx = torch.stack([low, low + before_last], -1).long()
-    wts = torch.stack([share - frac, frac], -1)
+    idx = torch.stack([low, low + before_last], -2).long()
+    wts = torch.stack([share - frac, frac], -2)
     return idx, wts
 
 
