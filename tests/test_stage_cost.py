@@ -212,33 +212,6 @@ def test_roi_projection_is_the_grouped_conv_with_the_same_parameters():
     torch.testing.assert_close(proj(bigger), conv(bigger))
 
 
-
-@pytest.mark.parametrize('sampling_ratio,out_size', [(1, 5), (2, 7)])
-def test_grouped_gather_into_the_roi_projection_is_mmcv_roi_align_into_the_conv(
-        sampling_ratio, out_size):
-    """The gather's (M, g, S*S*C/g) layout read by the projection gives what the grouped
-    conv gives on mmdet's RoI features (mmcv's RoIAlign), values and parameter gradients."""
-    gen = torch.Generator().manual_seed(8)
-    reference = extractor(sampling_ratio=sampling_ratio, out_size=out_size)  # 16 channels
-    feats = one_pixel_table([torch.randn(2, 16, 96 // s, 128 // s, generator=gen)
-                             for s in (4, 8, 16, 32)])
-    rois = random_rois(60, 2, 110, gen)
-    torch.manual_seed(0)
-    proj = RoIProjection(16, 24, out_size, groups=4)
-    conv = torch.nn.Conv2d(16, 24, out_size, groups=4)
-    conv.load_state_dict(proj.state_dict())
-    grouped = GatherRoIAlign(reference)(feats, rois, groups=4)
-    assert grouped.shape == (60, 4, out_size * out_size * 4)
-    # mmcv's CPU kernel reads its input as NCHW memory whatever its strides
-    got, expected = proj(grouped), conv(reference([f.contiguous() for f in feats], rois))
-    torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)
-    got.square().sum().backward()
-    expected.square().sum().backward()
-    torch.testing.assert_close(proj.weight.grad, conv.weight.grad, atol=1e-4, rtol=1e-4)
-    assert GatherRoIAlign(reference)(feats, rois[:0], groups=4).shape == grouped[:0].shape
-    with pytest.raises(ValueError, match='grouped RoI features'):
-        proj(grouped.view(60, 2, -1))
-
 def test_cross_attention_is_the_modules_own_with_the_same_parameters():
     torch.manual_seed(0)
     attn = torch.nn.MultiheadAttention(64, 8, batch_first=True).eval()

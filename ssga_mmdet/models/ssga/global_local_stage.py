@@ -46,26 +46,16 @@ class RoIProjection(nn.Conv2d):
     """The S x S grouped convolution that shrinks an RoI feature (M, C, S, S) to one H-vector
     (REGO's), computed as one batched matmul over the groups when the input is S x S: a
     convolution whose kernel covers its whole input is a matrix product per group, and CPU
-    convolution kernels run a grouped one group by group and RoI by RoI. It also reads the
-    RoI features as ``GatherRoIAlign(groups=g)`` gives them, (M, g, S*S*C/g), each group's
-    bins in a row, so that no permuted copy of the RoI features is made. Same parameters as
+    convolution kernels run a grouped one group by group and RoI by RoI. Same parameters as
     ``nn.Conv2d(C, H, S, groups=g)`` (checkpoints load unchanged), same result."""
 
     def forward(self, x: Tensor) -> Tensor:
-        m, g = len(x), self.groups
-        if x.dim() == 3:  # (M, g, S*S*C/g), bin-major within a group: the weight follows
-            s = self.kernel_size[0] * self.kernel_size[1]
-            if x.shape[1:] != (g, s * self.in_channels // g):
-                raise ValueError(f'RoIProjection: grouped RoI features {tuple(x.shape)}, '
-                                 f'expected (M, {g}, {s * self.in_channels // g})')
-            weight = self.weight.view(g, self.out_channels // g, -1, s).permute(0, 3, 2, 1)
-            x, weight = x.transpose(0, 1), weight.reshape(g, -1, self.out_channels // g)
-        elif (tuple(x.shape[-2:]) != self.kernel_size or self.padding != (0, 0)
+        if (tuple(x.shape[-2:]) != self.kernel_size or self.padding != (0, 0)
                 or self.dilation != (1, 1)):
             return super().forward(x)
-        else:
-            x = x.reshape(m, g, -1).transpose(0, 1)  # (g, M, C/g*S*S)
-            weight = self.weight.view(g, self.out_channels // g, -1).transpose(1, 2)
+        m, g = len(x), self.groups
+        x = x.reshape(m, g, -1).transpose(0, 1)  # (g, M, C/g*S*S)
+        weight = self.weight.view(g, self.out_channels // g, -1).transpose(1, 2)
         if self.bias is None:
             out = torch.bmm(x, weight)
         else:
@@ -159,18 +149,10 @@ class GlobalLocalStage(nn.Module):
             nn.init.zeros_(last.weight)
             nn.init.zeros_(last.bias)
 
-    @property
-    def roi_groups(self) -> int:
-        """g, when the stage reads the RoI features as ``GatherRoIAlign(groups=g)`` gives
-        them, (B*N, g, S*S*C/g), rather than as (B*N, C, S, S): the grouped conv's layout."""
-        proj = self.local_proj[0]
-        return proj.groups if isinstance(proj, RoIProjection) else 1
-
     def forward(self, embeds: Tensor, roi_feats: Tensor, base_classifier: nn.Module,
                 padding: Optional[Tensor] = None):
-        """embeds: (B, N, D) dE_{i-1}; roi_feats: (B*N, C, S, S) from the neighbour frame, or
-        (B*N, g, S*S*C/g) with g = ``roi_groups`` > 1 ((B*N, D) base embeddings with
-        local_features='base_head' or 'neighbour_embeds');
+        """embeds: (B, N, D) dE_{i-1}; roi_feats: (B*N, C, S, S) from the neighbour frame
+        ((B*N, D) base embeddings with local_features='base_head' or 'neighbour_embeds');
         base_classifier: the base detector's last classification layer (D -> K);
         padding: (B, N) True for objects that only pad a batch (two-stage frames with fewer
         proposals): they are left out of the keys every object attends to, so they change

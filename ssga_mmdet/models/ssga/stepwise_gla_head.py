@@ -273,13 +273,11 @@ class StepwiseGLAHead(BaseModule):
                       if self.local_features == NEIGHBOUR_EMBEDS else None)
             return NeighbourFrame(feats, boxes, embeds, frame_id, scores)
 
-    def extract_rois(self, feats: Sequence[Tensor], rois: Tensor, groups: int = 1) -> Tensor:
-        """R: (B*N, C, S, S) RoI features of the (B*N, 5) rois on a neighbour's levels; with
-        the gather and ``groups`` > 1 the same values as (B*N, groups, S*S*C/groups), the
-        layout a stage's grouped conv reads (``GatherRoIAlign.forward``)."""
+    def extract_rois(self, feats: Sequence[Tensor], rois: Tensor) -> Tensor:
+        """R: (B*N, C, S, S) RoI features of the (B*N, 5) rois on a neighbour's levels."""
         feats = tuple(feats[:self.num_levels])
         if self.gather_roi_align is not None:
-            return self.gather_roi_align(feats, rois, groups)
+            return self.gather_roi_align(feats, rois)
         # mmcv's CPU kernel reads its input as contiguous NCHW memory whatever its strides
         return self.roi_extractor(tuple(f.contiguous() for f in feats), rois)
 
@@ -330,9 +328,7 @@ class StepwiseGLAHead(BaseModule):
                             # adapters keep in the frame's state
                             rois = self.neighbour_rois(i, boxes_xyxy, neighbour,
                                                        frame.state.get('img_wh'), base_scores)
-                            groups = (self.stages[i].roi_groups
-                                      if self.local_features == 'roi_conv' else 1)
-                            local = self.extract_rois(neighbour.feats, rois, groups)
+                            local = self.extract_rois(neighbour.feats, rois)
                             if self.local_features == 'base_head':
                                 with torch.no_grad():  # frozen, and its input needs no grad
                                     local = adapter.embed_rois(local)

@@ -143,23 +143,16 @@ class GatherRoIAlign(nn.Module):
         levels = torch.floor(torch.log2(scale / self.finest_scale + 1e-6))
         return levels.clamp(min=0, max=len(self.strides) - 1).long()
 
-    def forward(self, feats: Sequence[Tensor], rois: Tensor, groups: int = 1) -> Tensor:
+    def forward(self, feats: Sequence[Tensor], rois: Tensor) -> Tensor:
         """feats: levels (B, C, h_l, w_l), any memory format (``one_pixel_table``'s levels
         avoid every copy); rois: (M, 5) batch index, x1 y1 x2 y2 in input pixels.
-        Returns (M, C, S, S), channels-last in memory; with ``groups`` g > 1 the same
-        values as (M, g, S*S*C/g), each group of C/g channels' bins in one row, bin by bin:
-        the matrix per group a grouped S x S convolution reads (``RoIProjection``), made by
-        the gather itself (each pixel's C-vector read as g rows of C/g) instead of by
-        a permuted copy of its output."""
+        Returns (M, C, S, S), channels-last in memory."""
         feats = tuple(feats[:len(self.strides)])
         rois = rois.detach()  # as mmcv's op: no gradient to the boxes
         sh, sw = self.output_size
         c = feats[0].shape[1]
-        if c % groups:
-            raise ValueError(f'GatherRoIAlign: {c} channels do not split into {groups} groups')
         if not len(rois):
-            return (feats[0].new_zeros(0, sh, sw, c).permute(0, 3, 1, 2) if groups == 1
-                    else feats[0].new_zeros(0, groups, sh * sw * c // groups))
+            return feats[0].new_zeros(0, sh, sw, c).permute(0, 3, 1, 2)
         table = self.level_table(feats, rois.device)
         level = (table[self.map_levels(rois)] if len(feats) > 1
                  else table[0].expand(len(rois), 5))
@@ -167,17 +160,8 @@ class GatherRoIAlign(nn.Module):
         first = (level[:, 4] + rois[:, 0] * level[:, 3]).long()
         level = level[:, :3].to(rois.dtype)  # spatial scale, width, height
         idx, weights = self.bilinear_bags(rois, level[:, :1], level[:, 1:], first)
-        m, k = len(rois), idx.shape[1]
-        if groups == 1:
-            out = weighted_gather(pixel_table(feats), idx, weights)
-            return out.view(m, sh, sw, c).permute(0, 3, 1, 2)
-        # (M, g, S*S, k): group j of pixel p is row p * g + j of the (pixels * g, C/g) table
-        idx = idx.view(m, 1, sh * sw, k) * groups + torch.arange(
-            groups, device=idx.device).view(1, groups, 1, 1)
-        weights = weights.view(m, 1, sh * sw, k).expand(m, groups, sh * sw, k)
-        out = weighted_gather(pixel_table(feats).view(-1, c // groups), idx.reshape(-1, k),
-                              weights.reshape(-1, k))
-        return out.view(m, groups, -1)
+        out = weighted_gather(pixel_table(feats), idx, weights)
+        return out.view(len(rois), sh, sw, c).permute(0, 3, 1, 2)
 
     def level_table(self, feats: Sequence[Tensor], device: torch.device) -> Tensor:
         """(L, 5) float64, per level: spatial scale, width, height, pixels per image and the
