@@ -4,7 +4,7 @@
 PYTHON_BIN := .venv/bin/python
 PYTEST_ARGS ?=
 
-.PHONY: env test test-all demo study study-full study-quick clean
+.PHONY: env test test-all demo study study-full study-quick cost clean
 
 env:
 	@bash tools/setup_env.sh
@@ -33,6 +33,12 @@ study-full: env
 
 study-quick: env
 	$(PYTHON_BIN) tools/toy_vid_study.py --data-seeds 0 --parts headline
+
+# What SSGA costs at full size (the R-50 Faster R-CNN and Deformable DETR configs at
+# 600x1000, random weights), written to docs/cost.md; each config's timing is kept in
+# work_dirs/cost (delete its json to re-time it). About 8 min on 2 cores.
+cost: env
+	$(PYTHON_BIN) tools/analysis_tools/cost_report.py --study work_dirs/toy_study
 
 clean:
 	rm -rf work_dirs data/toy_vid .pytest_cache

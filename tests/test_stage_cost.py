@@ -7,6 +7,7 @@ regress_by_class), the cached stop criterion (against recomputing every
 stage's outputs); padded objects change nothing for the others, glimpses stay in the image, and the
 benchmark's breakdown names every part."""
 import copy
+import json
 import sys
 from pathlib import Path
 
@@ -429,11 +430,11 @@ def test_lean_stage_starts_as_the_identity_and_is_smaller():
 SSGA_CFG = 'configs/ssga/ssga_faster-rcnn_r18-tiny_fpn_1xb4-600iter_toyvid.py'
 
 
-def test_benchmark_breakdown_names_every_part_and_both_bases(capsys):
+def test_benchmark_breakdown_names_every_part_and_both_bases(capsys, tmp_path):
     tool = load_tool('tools/analysis_tools/benchmark.py')
     tool.main([SSGA_CFG, '--synthetic', '64x96', '--num-frames', '2', '--warmup', '1',
                '--deltas', '1.0', '-1.0', '--breakdown', '--cfg-options',
-               'model.adapter.num_objects=30'])
+               'model.adapter.num_objects=30', '--out-json', str(tmp_path / 'b.json')])
     out = capsys.readouterr().out
     lines = out.splitlines()
     device = next(line for line in lines if line.startswith('device: '))[8:]
@@ -477,6 +478,14 @@ def test_benchmark_breakdown_names_every_part_and_both_bases(capsys):
     assert row('other (in the stage, unlabelled)')[2] == pytest.approx(0, abs=0.1)
     assert row('stage total')[2] <= row('head (stages + stop)')[2]
     assert float(table.split(' MFLOP/frame')[0].split(', ')[-1]) > 0
+    # the json carries the same figures (cost_report.py reads them)
+    saved = json.loads((tmp_path / 'b.json').read_text())
+    first_table = saved['runs'][-1]['breakdown'][0]
+    assert first_table['delta'] == 1.0 and first_table['stages'] == 4.0
+    assert first_table['own'] == pytest.approx(first_table['head'] + first_table['remember'])
+    assert first_table['own'] == pytest.approx(own[0], abs=0.006)
+    assert first_table['parts']['stage total'] == pytest.approx(row('stage total')[0], abs=0.006)
+    assert saved['params']['added'] > 0 and saved['params']['base'] > saved['params']['added']
 
 
 def test_profiled_flops_are_the_products_of_each_labelled_range():
@@ -511,3 +520,43 @@ def test_parts_are_labelled_only_while_a_profiler_records():
         with profiled('ssga/test_part'):
             torch.ones(3).sum()
     assert 'ssga/test_part' in {event.key for event in prof.key_averages()}
+
+
+def test_cost_page_reads_the_benchmark_and_interpolates_the_toy_stage_count(tmp_path):
+    """Every figure of the page follows from the benchmark's json: ratios, own work in % of
+    the profiled base, and the own work at the study's delta-0.9 stage count."""
+    tool = load_tool('tools/analysis_tools/cost_report.py')
+    parts = {'RoI extraction': 4.0, 'stage total': 40.0}
+
+    def table(delta, head, remember):
+        return dict(delta=delta, stages=4.0 if delta == 1.0 else 1.0, base=2000.0, parts=parts,
+                    head=head, remember=remember, own=head + remember, frame=2100.0)
+    result = dict(input_shape=[608, 1024], num_frames=4, warmup=5,
+                  memory=dict(bytes=50 * 2**20, dtype='torch.float32', frames=4),
+                  params=dict(base=40e6, added=5e6),
+                  runs=[dict(device='Some CPU (2 torch threads)', base_s=3.0, matched_base_s=2.5,
+                             matched_proposals=300,
+                             rows=[dict(delta=1.0, seconds=2.6, latency_ratio=2.6 / 3.0,
+                                        matched_latency_ratio=2.6 / 2.5),
+                                   dict(delta=-1.0, seconds=2.52, latency_ratio=2.52 / 3.0,
+                                        matched_latency_ratio=2.52 / 2.5)],
+                             breakdown=[table(1.0, 60.0, 20.0), table(-1.0, 15.0, 20.0)])])
+    work = tmp_path / 'work'
+    work.mkdir()
+    (work / 'cfg.json').write_text(json.dumps(result))
+    study = tmp_path / 'study'
+    study.mkdir()
+    (study / 'benchmark.json').write_text(json.dumps(dict(rows=[
+        dict(delta=1.0, stages=4.0), dict(delta=0.9, stages=3.0)])))
+    out = tmp_path / 'cost.md'
+    tool.main(['configs/cfg.py', '--work-dir', str(work), '--out', str(out),
+               '--study', str(study)])  # the json exists: nothing is re-timed
+    page = out.read_text()
+    assert '## cfg.py' in page and 'two-stage base, input 608x1024' in page
+    assert 'on Some CPU (2 torch threads)' in page
+    assert '| base at 300 proposals (matched) | 2500.0 | 0.833 | 1.000 |' in page
+    assert '| +SSGA, 4 stages | 2600.0 | 0.867 | 1.040 |' in page
+    assert '| **own work: head + remember** | 80.00 | 4.00% | 35.00 | 1.75% |' in page
+    # 3 stages: 35 + 2 / 3 * (80 - 35) = 65 ms, 3.25% of 2000 ms
+    assert 'runs 3.00 stages a frame' in page and '65.0 ms, 3.25% of the base' in page
+    assert 'SSGA adds 5.00 M (12.5% of the base)' in page and '50.00 MB per stored frame' in page

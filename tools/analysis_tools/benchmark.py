@@ -235,6 +235,12 @@ def memory_per_frame(model, data: dict) -> Optional[Dict]:
                 dtype=str(tensors[0].dtype), frames=head.num_stages)
 
 
+def parameter_counts(model) -> Dict[str, int]:
+    """Parameters of the base detector and of what the video model adds to it."""
+    base = sum(p.numel() for p in model.detector.parameters())
+    return dict(base=base, added=sum(p.numel() for p in model.parameters()) - base)
+
+
 def profile_parts(run: Callable[[dict], object], frames: List[dict], warmup: int,
                   device: torch.device) -> Dict[str, float]:
     """Run ``frames`` (the first ``warmup`` untimed) under torch.profiler; returns, in ms
@@ -311,12 +317,13 @@ def _range_key(event):
 
 
 def print_breakdown(parts: Dict, base: Dict, num_stages: int, title: str,
-                    name: str) -> None:
+                    name: str) -> Dict[str, object]:
     """A table of ``profile_parts`` figures: a row per part, a column per stage, the
     all-stage total in ms and in % of the ``base`` run's frame, the operators it dispatches
     per frame and its FLOPs per frame and per second (``profile_parts``): a part whose
     FLOPs per second are far below the base's spends its time on something else than
-    arithmetic."""
+    arithmetic. Returns the table's ms per frame (all stages): ``base``, ``parts`` by
+    label, ``head``, ``remember``, ``own`` (their sum) and ``frame``."""
     base_ms, base_ops = base[FRAME], base.get((OPS, FRAME), 0.0)
     base_flops = base.get((FLOPS, FRAME), 0.0)
     stages = [s for s in range(1, num_stages + 1) if (s, 'stage') in parts]
@@ -359,6 +366,9 @@ def print_breakdown(parts: Dict, base: Dict, num_stages: int, title: str,
             own_and_rest(ms), own_and_rest(ops), own_and_rest(flops)):
         print(f'| {label} | ' + ' | ' * len(stages) + f'{t:.2f} | {pct(t)} | {n:.0f} | '
               f'{f / 1e6:.1f} | {rate(f, t)} |')
+    head, remember, own, _, whole = own_and_rest(ms)
+    return dict(base=base_ms, parts={label: sum(values) for label, values, _, _ in rows},
+                head=head, remember=remember, own=own, frame=whole)
 
 
 def rate(flops: float, ms: float) -> str:
@@ -487,21 +497,26 @@ def report(bench: Bench, result: dict, name: str) -> List[dict]:
     return rows
 
 
-def breakdown(bench: Bench, name: str) -> None:
-    """``--breakdown``: profile the base and each delta's SSGA run, print the parts."""
+def breakdown(bench: Bench, name: str) -> List[dict]:
+    """``--breakdown``: profile the base and each delta's SSGA run, print the parts; returns
+    per delta ``print_breakdown``'s figures with the ``delta`` and the ``stages`` it ran."""
     args, model = bench.args, bench.model
     with rpn_proposals(model.detector, bench.matched):
         base = profile_parts(bench.run_base, bench.frames, args.warmup, bench.device)
     base_label = ('the matched base' if bench.matched is not None else 'the base')
+    summaries = []
     for delta in args.deltas:
         bench.head.delta = delta
         model.memory.reset()
         bench.last_stages = []
         parts = profile_parts(bench.run_model, bench.frames, args.warmup, bench.device)
         used = bench.last_stages[args.warmup:]
-        print_breakdown(parts, base, bench.head.num_stages,
-                        f'SSGA delta={delta:g} (mean stages {sum(used) / len(used):.2f}), '
-                        f'parts against {base_label}', name)
+        stages = sum(used) / len(used)
+        figures = print_breakdown(parts, base, bench.head.num_stages,
+                                  f'SSGA delta={delta:g} (mean stages {stages:.2f}), '
+                                  f'parts against {base_label}', name)
+        summaries.append(dict(figures, delta=delta, stages=stages))
+    return summaries
 
 
 def plot(path: str, rows: List[dict], base_fps: float, device: str) -> None:
@@ -574,13 +589,15 @@ def main(argv=None):
             if head is None:
                 print(f'--breakdown: {type(model).__name__} has no SSGA head to break down')
             else:
-                breakdown(bench, name)
+                results[-1]['breakdown'] = breakdown(bench, name)
         print()
     if args.out_json:
         with open(args.out_json, 'w') as f:
             json.dump(dict(device=results[-1]['device'], input_shape=shape,
-                           num_frames=args.num_frames, base_fps=1 / results[-1]['base_s'],
-                           rows=results[-1]['rows'], memory=memory, runs=results), f, indent=1)
+                           num_frames=args.num_frames, warmup=args.warmup,
+                           base_fps=1 / results[-1]['base_s'], rows=results[-1]['rows'],
+                           memory=memory, params=parameter_counts(model), runs=results),
+                      f, indent=1)
     if args.plot and head is not None:
         plot(args.plot, results[-1]['rows'], 1 / results[-1]['base_s'], results[-1]['device'])
         print(f'plot written to {args.plot}')
