@@ -25,6 +25,7 @@ demo: env
 # ablations on the first dataset (59 min more, measured before the narrow stage's ~7 min
 # finetune joined them) and DINO on the other two (~30 min
 # more); study-quick: the headline on one dataset (19.6 min from scratch, 2 threads).
+# The study's six benchmarks, each the median of 3 passes, take about 10 min of it.
 study: env
 	$(PYTHON_BIN) tools/toy_vid_study.py --parts headline memory peers detr
 

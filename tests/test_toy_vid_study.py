@@ -506,8 +506,14 @@ def test_speed_section_reads_every_timed_delta_and_judges_the_matched_base():
     assert 'CPU X' in text
     table_rows = lines[4].splitlines()[2:]
     assert [r.split(' | ')[1] for r in table_rows] == ['4.00', '3.50', '1.00']  # most first
-    assert '| 4 stages: latency <= 1.50x the base | 1.45x | yes |' in text  # matched base
-    assert '| 1 stage: latency <= 1.15x the base | 1.20x | NO |' in text
+    assert '| 4 stages: latency <= 1.50x the base | 1.450x | yes |' in text  # matched base
+    assert '| 1 stage: latency <= 1.15x the base | 1.200x | NO |' in text
+    assert text.startswith('### Speed') and 'passes' not in text  # one pass: no median
+    repeated = '\n'.join(report.speed_section(dict(bench, repeats=3, rows=[
+        bench_row(-1.0, 1.0, 1.10, 1.1504)])))
+    assert 'the median of 3 passes over them' in repeated
+    # judged on the ratio itself, shown to the digit that decides it
+    assert '| 1 stage: latency <= 1.15x the base | 1.150x | NO |' in repeated
 
 
 def test_the_ablations_train_and_score_every_variant(tmp_path, monkeypatch):

@@ -306,13 +306,16 @@ class Study:
     def benchmark(self, name: str, cfg: str, model: str, deltas: list,
                   options: list = ()) -> None:
         """``benchmark.py cfg`` on the trained ``model``'s checkpoint, side by side with its
-        base (200 val frames, alone, 1 thread), into ``<out>/<name>.json`` unless it exists."""
+        base (200 val frames, alone, 1 thread), into ``<out>/<name>.json`` unless it exists.
+        Each figure is the median of 3 interleaved passes over the frames: one pass moved the
+        first stage's ratio by about +-0.006 from run to run, as much as a target's margin."""
         out = osp.join(self.out, f'{name}.json')
         if osp.exists(out):
             self.skipped.append(name)
             return
         self.run(name, [self.py, 'tools/analysis_tools/benchmark.py', cfg, self.checkpoint(model),
-                        '--num-frames', '200', '--deltas', *deltas, '--out-json', out,
+                        '--num-frames', '200', '--repeats', '3', '--deltas', *deltas,
+                        '--out-json', out,
                         '--cfg-options', *self.data_options(), *options], threads=1)
 
     # ------------------------------------------------------------ the study

@@ -594,7 +594,7 @@ def main(argv=None):
     if args.out_json:
         with open(args.out_json, 'w') as f:
             json.dump(dict(device=results[-1]['device'], input_shape=shape,
-                           num_frames=args.num_frames, warmup=args.warmup,
+                           num_frames=args.num_frames, warmup=args.warmup, repeats=args.repeats,
                            base_fps=1 / results[-1]['base_s'], rows=results[-1]['rows'],
                            memory=memory, params=parameter_counts(model), runs=results),
                       f, indent=1)

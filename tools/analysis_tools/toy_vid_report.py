@@ -115,7 +115,9 @@ def speed_section(bench: dict) -> list:
     out = ['### Speed', '',
            f'Online, batch 1, data loading excluded, {bench.get("num_frames", "the")} val '
            f'frames, on {bench["device"]}; each row timed side by side with the base detector '
-           f'in one run (same frames, interleaved).', '',
+           f'in one run (same frames, interleaved)' + (
+               f', the median of {bench["repeats"]} passes over them.'
+               if bench.get('repeats', 1) > 1 else '.'), '',
            table(['delta', 'mean stages', 'ms / frame', 'latency / base'],
                  [[r['delta'], two(r['stages']), f'{1e3 * r["seconds"]:.1f}',
                    f'{ratio(r):.2f}x'] for r in rows]), '']
@@ -124,7 +126,7 @@ def speed_section(bench: dict) -> list:
         row = next((r for r in rows if r['stages'] == stages), None)
         if row is not None:
             checks.append((f'{stages:.0f} stage{"s" if stages > 1 else ""}: latency <= '
-                           f'{limit:.2f}x the base', f'{ratio(row):.2f}x',
+                           f'{limit:.2f}x the base', f'{ratio(row):.3f}x',  # decided there
                            'yes' if ratio(row) <= limit else 'NO'))
     if checks:
         out += [table(['target', 'measured', 'met'], checks), '']
