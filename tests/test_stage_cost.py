@@ -234,7 +234,7 @@ def test_stage_logits_are_the_base_classifier_plus_the_stage_correction():
         torch.nn.init.normal_(p, std=0.2)
     base = torch.nn.Linear(32, 5)
     embeds, roi_feats = torch.randn(2, 6, 32), torch.randn(12, 8, 3, 3)
-    new_embeds, logits, _ = stage(embeds, roi_feats, base)
+    new_embeds, logits, _ = stage(embeds, stage.project_local(roi_feats), base)
     torch.testing.assert_close(logits, base(new_embeds) + stage.cls(new_embeds))
 
 
@@ -367,6 +367,33 @@ def test_a_dropped_frames_table_is_written_over_only_once_no_frame_reads_it():
     assert len(set(address[:3])) == 3
 
 
+@pytest.mark.parametrize('local_features', ['roi_conv', 'base_head'])
+def test_rois_read_block_by_block_give_the_stages_of_one_read(local_features, monkeypatch):
+    """On the CPU the head reads a neighbour's RoIs in blocks of ROI_BLOCK_BYTES of RoI
+    features (a few MB: the allocator keeps them); the stages are those of one read."""
+    import ssga_mmdet.models.ssga.stepwise_gla_head as head_module
+    model = build(num_stages=2, local_features=local_features)
+    gen = torch.Generator().manual_seed(9)
+    frame, neighbours = frame_and_neighbours(model, proposal_sets(gen, (20, )),
+                                             [sample().metainfo])
+    reads = []
+    extract = model.ssga_head.extract_rois
+    monkeypatch.setattr(model.ssga_head, 'extract_rois',
+                        lambda feats, rois: reads.append(len(rois)) or extract(feats, rois))
+    with torch.no_grad():
+        whole = model.ssga_head(frame, neighbours, model.adapter)
+        assert reads == [20, 20]  # 20 RoIs of 256 x 7 x 7: one block of 4 MB per stage
+        reads.clear()
+        per_roi = 256 * 7 * 7 * 4
+        monkeypatch.setattr(head_module, 'ROI_BLOCK_BYTES', 6 * per_roi + 1)
+        blocks = model.ssga_head(frame, neighbours, model.adapter)
+    assert reads == [6, 6, 6, 2] * 2
+    for a, b in zip(whole, blocks):  # matrix products of fewer rows: float-level changes
+        torch.testing.assert_close(b['embeds'], a['embeds'], atol=1e-4, rtol=1e-4)
+        torch.testing.assert_close(b['logits'], a['logits'], atol=1e-4, rtol=1e-4)
+        torch.testing.assert_close(b['boxes'], a['boxes'], atol=1e-3, rtol=1e-4)
+
+
 @pytest.mark.parametrize('stop_on', ['predictions', 'embeds', 'scores'])
 def test_cached_stop_criterion_stops_where_recomputing_it_would(stop_on):
     model = build(num_stages=4)
@@ -421,7 +448,7 @@ def test_lean_stage_starts_as_the_identity_and_is_smaller():
     assert count(lean.reg) == 1024 * 4 + 4 and count(plain.reg) == 1024 * 256 + 256 + 256 * 4 + 4
     embeds = torch.randn(1, 5, 1024)
     classifier = torch.nn.Linear(1024, 31)
-    x, logits, deltas = lean(embeds, torch.randn(5, 256, 7, 7), classifier)
+    x, logits, deltas = lean(embeds, lean.project_local(torch.randn(5, 256, 7, 7)), classifier)
     torch.testing.assert_close(x, embeds)
     torch.testing.assert_close(logits, classifier(embeds))
     assert deltas.shape == (1, 5, 4) and not deltas.any()

@@ -118,6 +118,7 @@ class GlobalLocalStage(nn.Module):
                  dropout: float = 0.0, sigma_in_hidden: bool = False,
                  local_features: str = 'roi_conv', linear_reg: bool = False):
         super().__init__()
+        self.roi_size = roi_size
         if local_features not in LOCAL_FEATURES:
             raise ValueError(f'local_features must be one of {LOCAL_FEATURES}, '
                              f'got {local_features!r}')
@@ -149,10 +150,15 @@ class GlobalLocalStage(nn.Module):
             nn.init.zeros_(last.weight)
             nn.init.zeros_(last.bias)
 
-    def forward(self, embeds: Tensor, roi_feats: Tensor, base_classifier: nn.Module,
+    def project_local(self, roi_feats: Tensor) -> Tensor:
+        """L_i, (B*N, H), from what the stage reads in the neighbour frame: (B*N, C, S, S)
+        RoI features, or (B*N, D) base embeddings with local_features='base_head' or
+        'neighbour_embeds'. Row by row: the head may project the RoIs block by block."""
+        return self.local_proj(roi_feats)
+
+    def forward(self, embeds: Tensor, local: Tensor, base_classifier: nn.Module,
                 padding: Optional[Tensor] = None):
-        """embeds: (B, N, D) dE_{i-1}; roi_feats: (B*N, C, S, S) from the neighbour frame
-        ((B*N, D) base embeddings with local_features='base_head' or 'neighbour_embeds');
+        """embeds: (B, N, D) dE_{i-1}; local: (B*N, H) L_i (``project_local``);
         base_classifier: the base detector's last classification layer (D -> K);
         padding: (B, N) True for objects that only pad a batch (two-stage frames with fewer
         proposals): they are left out of the keys every object attends to, so they change
@@ -161,8 +167,7 @@ class GlobalLocalStage(nn.Module):
         Returns dE_i (B, N, D), class logits (B, N, cls_out_channels), box deltas (B, N, 4).
         """
         b, n, _ = embeds.shape
-        with profiled(LOCAL):
-            local = self.local_proj(roi_feats).view(b, n, -1)  # L_i (B, N, H)
+        local = local.view(b, n, -1)  # L_i (B, N, H)
         with profiled(GLOBAL):
             glob = self.global_proj(embeds)  # G_i (B, N, H)
         with profiled(ATTENTION):

@@ -23,7 +23,7 @@ from mmengine.model import BaseModule
 from torch import Tensor, nn
 
 from ..video.frame_objects import FrameObjects, NeighbourFrame, batched_rois, take_rows
-from .global_local_stage import NEIGHBOUR_EMBEDS, GlobalLocalStage, profiled
+from .global_local_stage import LOCAL, NEIGHBOUR_EMBEDS, GlobalLocalStage, profiled
 from ..video.roi_sampler import GatherRoIAlign, one_pixel_table, shared_table
 
 ROI_SOURCES = ('glimpse', 'matched')
@@ -40,6 +40,8 @@ DEFAULT_ROI_EXTRACTOR = dict(
     roi_layer=dict(type='RoIAlign', output_size=7, sampling_ratio=2),
     out_channels=256,
     featmap_strides=[8, 16, 32, 64])
+# RoI features read at once on the CPU (``StepwiseGLAHead.local_from_rois`` says why)
+ROI_BLOCK_BYTES = 4 * 2**20
 STOP_ON = ('predictions', 'embeds', 'scores')
 TEST_SCORES = ('last', 'mean')
 TEST_CFG_KEYS = ('delta', 'stop_on', 'max_stages', 'scores', 'temperature')  # one home each
@@ -281,6 +283,29 @@ class StepwiseGLAHead(BaseModule):
         # mmcv's CPU kernel reads its input as contiguous NCHW memory whatever its strides
         return self.roi_extractor(tuple(f.contiguous() for f in feats), rois)
 
+    def local_from_rois(self, stage: GlobalLocalStage, feats: Sequence[Tensor], rois: Tensor,
+                        adapter) -> Tensor:
+        """L_i (B*N, H) of the (B*N, 5) rois on a neighbour's levels: R, for 'base_head' the
+        base's frozen box head on its output, then the stage's projection. On the CPU the
+        rois go through in blocks of at most ``ROI_BLOCK_BYTES`` of RoI features: all 300
+        RoIs at once make ~8-15 MB intermediates (R-50 configs) that the C allocator maps
+        anew page by page at every stage (7,300 page faults a stage at Deformable DETR's
+        7 x 7 x 256, half the stage's time), while blocks a few MB large stay allocated
+        between uses; on a GPU the caching allocator keeps them either way."""
+        c, size = feats[0].shape[1], stage.roi_size
+        block = (max(1, ROI_BLOCK_BYTES // (c * size * size * feats[0].element_size()))
+                 if rois.device.type == 'cpu' else max(len(rois), 1))
+        local = []
+        for part in rois.split(block):
+            with profiled(ROI_EXTRACTION):
+                x = self.extract_rois(feats, part)
+                if self.local_features == 'base_head':
+                    with torch.no_grad():  # frozen, and its input needs no grad
+                        x = adapter.embed_rois(x)
+            with profiled(LOCAL):
+                local.append(stage.project_local(x))
+        return local[0] if len(local) == 1 else torch.cat(local)
+
     def forward(self, frame: FrameObjects, neighbours: List[NeighbourFrame], adapter,
                 delta: Optional[float] = None) -> List[dict]:
         """Refine ``frame``'s objects stage by stage, neighbour i feeding stage i + 1.
@@ -318,21 +343,21 @@ class StepwiseGLAHead(BaseModule):
                     raise ValueError(f'neighbour has {len(neighbour.feats)} feature levels, '
                                      f'the roi_extractor samples {self.num_levels}')
                 with profiled(f'{STAGE}{i + 1}'):
+                    stage = self.stages[i]
                     if self.local_features == NEIGHBOUR_EMBEDS:
                         with profiled(NEIGHBOUR_MATCH):
-                            local = self.matched_embeds(boxes_xyxy, neighbour, base_embeds,
-                                                        base_scores)
+                            matched = self.matched_embeds(boxes_xyxy, neighbour, base_embeds,
+                                                          base_scores)
+                        with profiled(LOCAL):
+                            local = stage.project_local(matched)
                     else:
                         with profiled(ROI_EXTRACTION):
                             # clipped to each image's w, h, w, h (B, 1, 4), which both
                             # adapters keep in the frame's state
                             rois = self.neighbour_rois(i, boxes_xyxy, neighbour,
                                                        frame.state.get('img_wh'), base_scores)
-                            local = self.extract_rois(neighbour.feats, rois)
-                            if self.local_features == 'base_head':
-                                with torch.no_grad():  # frozen, and its input needs no grad
-                                    local = adapter.embed_rois(local)
-                    new_embeds, new_logits, deltas = self.stages[i](
+                        local = self.local_from_rois(stage, neighbour.feats, rois, adapter)
+                    new_embeds, new_logits, deltas = stage(
                         embeds, local, adapter.base_classifier, padding)
                     with profiled(BOX_CONVERSION):
                         # as Deformable DETR's refinement: no gradient across stages
