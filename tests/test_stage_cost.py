@@ -513,6 +513,7 @@ def test_benchmark_breakdown_names_every_part_and_both_bases(capsys, tmp_path):
     assert first_table['own'] == pytest.approx(own[0], abs=0.006)
     assert first_table['parts']['stage total'] == pytest.approx(row('stage total')[0], abs=0.006)
     assert saved['params']['added'] > 0 and saved['params']['base'] > saved['params']['added']
+    assert saved['adapter'] == 'TwoStageAdapter'
 
 
 def test_profiled_flops_are_the_products_of_each_labelled_range():
@@ -558,7 +559,7 @@ def test_cost_page_reads_the_benchmark_and_interpolates_the_toy_stage_count(tmp_
     def table(delta, head, remember):
         return dict(delta=delta, stages=4.0 if delta == 1.0 else 1.0, base=2000.0, parts=parts,
                     head=head, remember=remember, own=head + remember, frame=2100.0)
-    result = dict(input_shape=[608, 1024], num_frames=4, warmup=5,
+    result = dict(input_shape=[608, 1024], num_frames=4, warmup=5, adapter='TwoStageAdapter',
                   memory=dict(bytes=50 * 2**20, dtype='torch.float32', frames=4),
                   params=dict(base=40e6, added=5e6),
                   runs=[dict(device='Some CPU (2 torch threads)', base_s=3.0, matched_base_s=2.5,

@@ -596,7 +596,9 @@ def main(argv=None):
             json.dump(dict(device=results[-1]['device'], input_shape=shape,
                            num_frames=args.num_frames, warmup=args.warmup, repeats=args.repeats,
                            base_fps=1 / results[-1]['base_s'], rows=results[-1]['rows'],
-                           memory=memory, params=parameter_counts(model), runs=results),
+                           memory=memory, params=parameter_counts(model),
+                           adapter=type(getattr(model, 'adapter', None)).__name__,
+                           runs=results),
                       f, indent=1)
     if args.plot and head is not None:
         plot(args.plot, results[-1]['rows'], 1 / results[-1]['base_s'], results[-1]['device'])

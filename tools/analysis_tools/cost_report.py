@@ -65,7 +65,8 @@ def benchmark(config: str, out_json: str, args) -> dict:
 
 
 def family(result: dict) -> str:
-    return 'two-stage' if result['runs'][-1].get('matched_base_s') is not None else 'DETR'
+    """The base's family, from the adapter the benchmarked model ran on."""
+    return 'two-stage' if result['adapter'] == 'TwoStageAdapter' else 'DETR'
 
 
 def toy_stages(study: Optional[str], kind: str) -> Optional[float]:
@@ -115,9 +116,9 @@ def section(config: str, result: dict, study: Optional[str]) -> List[str]:
                 f'{100 * ms_one / one["base"]:.2f}% |')
     for label in four['parts']:
         lines.append(f'| {label} | ' + cells(four['parts'][label], one['parts'][label]))
-    lines += [f'| head (stages + stop) | ' + cells(four['head'], one['head']),
-              f'| remember (memory entry) | ' + cells(four['remember'], one['remember']),
-              f'| **own work: head + remember** | ' + cells(four['own'], one['own'])]
+    lines += ['| head (stages + stop) | ' + cells(four['head'], one['head']),
+              '| remember (memory entry) | ' + cells(four['remember'], one['remember']),
+              '| **own work: head + remember** | ' + cells(four['own'], one['own'])]
     stages = toy_stages(study, kind)
     if stages is not None:
         own = own_at(stages, one, four)
