@@ -72,9 +72,10 @@ def cross_attention(attn: nn.MultiheadAttention, query: Tensor, memory: Tensor,
     query (B, N, H), memory (B, M, H), padding (B, M) True for keys to leave out."""
     b, n, h = query.shape
     heads = attn.num_heads
-    w, bias = attn.in_proj_weight, attn.in_proj_bias
-    q = F.linear(query, w[:h], bias[:h]).view(b, n, heads, -1).transpose(1, 2)
-    k, v = F.linear(memory, w[h:], bias[h:]).view(b, -1, 2, heads, h // heads).permute(
+    w_q, w_kv = attn.in_proj_weight.split([h, 2 * h])
+    b_q, b_kv = attn.in_proj_bias.split([h, 2 * h])
+    q = F.linear(query, w_q, b_q).view(b, n, heads, -1).transpose(1, 2)
+    k, v = F.linear(memory, w_kv, b_kv).view(b, -1, 2, heads, h // heads).permute(
         2, 0, 3, 1, 4)  # 2 x (B, heads, M, H/heads)
     mask = None if padding is None else ~padding[:, None, None, :]  # True: attend
     out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask,

@@ -3,6 +3,7 @@ from dataclasses import dataclass, field
 from typing import Optional, Tuple
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 
@@ -62,5 +63,7 @@ def batched_rois(boxes: Tensor) -> Tensor:
     """(B*N, 5) rois, batch index first, of each image's (B, N, 4) boxes: mmdet's ``bbox2roi``
     for images with equally many boxes, without its per-image list."""
     b, n, _ = boxes.shape
+    if b == 1:  # online inference: batch index 0 everywhere, one op instead of five
+        return F.pad(boxes.reshape(n, 4), (1, 0))
     batch_idx = torch.arange(b, device=boxes.device, dtype=boxes.dtype)
     return torch.cat([batch_idx.repeat_interleave(n)[:, None], boxes.reshape(-1, 4)], 1)

@@ -137,70 +137,88 @@ class GatherRoIAlign(nn.Module):
             return 'RoIAlign layers with different settings per level'
         return None
 
-    def map_levels(self, rois: Tensor) -> Tensor:
-        """mmdet's ``SingleRoIExtractor.map_roi_levels``: level of each (M, 5) roi."""
-        scale = torch.sqrt((rois[:, 3] - rois[:, 1]) * (rois[:, 4] - rois[:, 2]))
+    def map_levels(self, rois_t: Tensor) -> Tensor:
+        """mmdet's ``SingleRoIExtractor.map_roi_levels`` (the same operations): the level
+        of each roi, from the rois transposed, (5, M)."""
+        wh = rois_t[3:] - rois_t[1:3]
+        scale = torch.sqrt(wh.prod(0))
         levels = torch.floor(torch.log2(scale / self.finest_scale + 1e-6))
-        return levels.clamp(min=0, max=len(self.strides) - 1).long()
+        return levels.clamp_(min=0, max=len(self.strides) - 1).long()
 
     def forward(self, feats: Sequence[Tensor], rois: Tensor) -> Tensor:
         """feats: levels (B, C, h_l, w_l), any memory format (``one_pixel_table``'s levels
         avoid every copy); rois: (M, 5) batch index, x1 y1 x2 y2 in input pixels.
-        Returns (M, C, S, S), channels-last in memory."""
+        Returns (M, C, S, S), channels-last in memory.
+
+        The rois are read transposed, one row per coordinate, and every op below runs
+        along them: at the few dozen rois of a memory's re-embedding each op costs its
+        dispatch more than its arithmetic, so the code takes as few ops as it can."""
         feats = tuple(feats[:len(self.strides)])
         rois = rois.detach()  # as mmcv's op: no gradient to the boxes
         sh, sw = self.output_size
         c = feats[0].shape[1]
         if not len(rois):
             return feats[0].new_zeros(0, sh, sw, c).permute(0, 3, 1, 2)
-        table = self.level_table(feats, rois.device)
-        level = (table[self.map_levels(rois)] if len(feats) > 1
-                 else table[0].expand(len(rois), 5))
-        # the pixel-table row where each roi's image starts on its level (exact in float64)
-        first = (level[:, 4] + rois[:, 0] * level[:, 3]).long()
-        level = level[:, :3].to(rois.dtype)  # spatial scale, width, height
-        idx, weights = self.bilinear_bags(rois, level[:, :1], level[:, 1:], first)
+        geometry, rows = self.level_table(feats, rois)
+        rois_t = rois.t()  # (5, M)
+        if len(feats) > 1:
+            levels = self.map_levels(rois_t)
+            geometry, rows = geometry.index_select(1, levels), rows.index_select(1, levels)
+        else:
+            geometry, rows = geometry.expand(-1, len(rois)), rows.expand(-1, len(rois))
+        # the pixel-table row where each roi's image starts on its level
+        first = rows[0] if len(feats[0]) == 1 else rows[0] + rois_t[0].to(rows.dtype) * rows[1]
+        idx, weights = self.bilinear_bags(rois_t[1:], geometry[0], geometry[1:], first, rows[2])
         out = weighted_gather(pixel_table(feats), idx, weights)
         return out.view(len(rois), sh, sw, c).permute(0, 3, 1, 2)
 
-    def level_table(self, feats: Sequence[Tensor], device: torch.device) -> Tensor:
-        """(L, 5) float64, per level: spatial scale, width, height, pixels per image and the
-        level's first row in the pixel table (exact integers); kept while the feature
-        shapes stay the same, as they do frame after frame of a video."""
-        key = (tuple(f.shape for f in feats), device)
+    def level_table(self, feats: Sequence[Tensor], rois: Tensor) -> Tuple[Tensor, Tensor]:
+        """Per level, as columns: (3, L) spatial scale, width and height in the rois' dtype,
+        and (3, L) integers, the level's first row in the pixel table, its pixels per image
+        and its width; kept while the feature shapes stay the same, as they do frame after
+        frame of a video. The integers are int32 (half the bytes to move for the gather's
+        indices) unless the table has 2^31 rows or more."""
+        key = (tuple(f.shape for f in feats), rois.device, rois.dtype)
         if getattr(self, '_level_key', None) != key:
-            rows, start = [], 0
+            geometry, rows, start = [], [], 0
             for stride, f in zip(self.strides, feats):
                 b, _, h, w = f.shape
-                rows.append([1 / stride, w, h, h * w, start])
+                geometry.append([1 / stride, w, h])
+                rows.append([start, h * w, w])
                 start += b * h * w
+            index_dtype = torch.int32 if start < 2**31 else torch.long
             self._level_key = key
-            self._level_rows = torch.tensor(rows, dtype=torch.float64, device=device)
-        return self._level_rows
+            # 1 / stride rounded from float64, as mmcv's spatial_scale is a Python float
+            self._level_geometry = torch.tensor(geometry, dtype=torch.float64).t().to(
+                rois.device, rois.dtype).contiguous()
+            self._level_rows = torch.tensor(rows, dtype=index_dtype,
+                                            device=rois.device).t().contiguous()
+        return self._level_geometry, self._level_rows
 
-    def bilinear_bags(self, rois: Tensor, scale: Tensor, wh: Tensor,
-                      first: Tensor) -> Tuple[Tensor, Tensor]:
-        """For (M, 5) rois, each on a level of (M, 1) spatial ``scale`` and (M, 2) width and
-        height ``wh`` whose pixels of the roi's image start at row ``first`` (M,) of the
-        pixel table: (M*S*S, 4*r*r) pixel-table rows and their weights, as mmcv's
-        ``roi_align`` CPU/CUDA kernels place and weigh the r x r bilinear samples of each bin
-        (and average them): r = ``sampling_ratio``, or the largest of the RoIs' own counts
-        when it is 0 (adaptive)."""
+    def bilinear_bags(self, boxes: Tensor, scale: Tensor, wh: Tensor, first: Tensor,
+                      width: Tensor) -> Tuple[Tensor, Tensor]:
+        """For M rois' x1 y1 x2 y2 ``boxes`` (4, M), each on a level of (M,) spatial
+        ``scale``, (2, M) width and height ``wh`` and (M,) ``width`` in pixels whose pixels
+        of the roi's image start at row ``first`` (M,) of the pixel table: (M*S*S, 4*r*r)
+        pixel-table rows and their weights, as mmcv's ``roi_align`` CPU/CUDA kernels place
+        and weigh the r x r bilinear samples of each bin (and average them): r =
+        ``sampling_ratio``, or the largest of the RoIs' own counts when it is 0 (adaptive)."""
         size = self.output_size[0]
-        boxes = rois[:, 1:] * scale - (0.5 if self.aligned else 0.0)
-        start = boxes[:, :2]
-        extent = boxes[:, 2:] - start
+        boxes = boxes * scale - (0.5 if self.aligned else 0.0)
+        start = boxes[:2]
+        extent = boxes[2:] - start
         if not self.aligned:  # mmcv's legacy mode: rois at least one pixel wide
             extent = extent.clamp(min=1)
         bin_size = extent / size
         # mmcv's adaptive count: ceil(roi extent / bins) samples per bin along each axis
         counts = None if self.sampling_ratio > 0 else torch.ceil(bin_size)
         r = self.sampling_ratio or max(int(counts.max()), 1)
+        steps = self.fixed_steps(boxes) if counts is None else None
         # x then y, each (S*r, 2, M): the rois last, so that every op below runs along them
-        (x_idx, y_idx), (x_wts, y_wts) = _axis_samples(
-            start.t(), bin_size.t(), size, None if counts is None else counts.t(), r, wh.t())
-        m, k = len(rois), 2 * r  # k: a bin's samples and their 2 corners along one axis
-        rows = first + y_idx * wh[:, 0].long()
+        (x_idx, y_idx), (x_wts, y_wts) = _axis_samples(start, bin_size, size, counts, r, wh,
+                                                       first.dtype, steps)
+        m, k = boxes.shape[1], 2 * r  # k: a bin's samples and their 2 corners along one axis
+        rows = first + y_idx * width
         # (Sy, Sx, ky, kx, M): every sample's 4 corners; bag (m, sy, sx) is row m of the
         # 2-D transpose, its 4 r^2 entries in (ry, y corner, rx, x corner) order
         idx = rows.view(size, 1, k, 1, m) + x_idx.view(1, size, 1, k, m)
@@ -208,33 +226,46 @@ class GatherRoIAlign(nn.Module):
         return (idx.view(-1, m).t().reshape(m * size * size, k * k),
                 wts.view(-1, m).t().reshape(m * size * size, k * k))
 
+    def fixed_steps(self, like: Tensor) -> Tensor:
+        """(S*r, 1): where the r samples of each of the S bins lie, in bins from the roi's
+        start, with a fixed ``sampling_ratio`` r; made once per dtype and device."""
+        key = (like.dtype, like.device)
+        if getattr(self, '_steps_key', None) != key:
+            r, bins = self.sampling_ratio, self.output_size[0]
+            slot = torch.arange(r, device=like.device, dtype=like.dtype)
+            bin_start = torch.arange(bins, device=like.device, dtype=like.dtype)[:, None]
+            self._steps_key, self._steps = key, (bin_start + (slot + 0.5) / r).view(-1, 1)
+        return self._steps
+
 
 def _axis_samples(start: Tensor, bin_size: Tensor, bins: int, counts: Optional[Tensor],
-                  r: int, length: Tensor):
+                  r: int, length: Tensor, index_dtype: torch.dtype,
+                  steps: Optional[Tensor] = None):
     """Along the axes of a level ``length`` (A, M) pixels long: for (A, M) roi starts, bin
-    sizes and sample counts per bin (None: r everywhere; else at most r), the two
-    neighbouring pixel indices of each of the r sample slots of each bin and their bilinear
-    weights divided by the count, (A, bins * r, 2, M) each; weights are zero for the slots
-    beyond an RoI's count and for samples more than one pixel outside the map, as in mmcv's
-    ``bilinear_interpolate``."""
-    slot = torch.arange(r, device=start.device, dtype=start.dtype)
-    bin_start = torch.arange(bins, device=start.device, dtype=start.dtype)[:, None]
+    sizes and sample counts per bin (None: r everywhere, at ``steps`` (bins * r, 1); else
+    at most r), the two neighbouring pixel indices (``index_dtype``) of each of the r sample
+    slots of each bin and their bilinear weights divided by the count,
+    (A, bins * r, 2, M) each; weights are zero for the slots beyond an RoI's count and for
+    samples more than one pixel outside the map, as in mmcv's ``bilinear_interpolate``."""
     start, bin_size, length = start[:, None], bin_size[:, None], length[:, None]  # (A, 1, M)
     if counts is None:  # (bins * r, 1) the same slots for every roi
-        steps, share = (bin_start + (slot + 0.5) / r).view(-1, 1), 1.0 / r
+        share = 1.0 / r
     else:  # (A, bins * r, M): each roi's own count per axis
+        slot = torch.arange(r, device=start.device, dtype=start.dtype)
+        bin_start = torch.arange(bins, device=start.device, dtype=start.dtype)[:, None]
         counts = counts[:, None]
         per_bin = counts[:, None].clamp(min=1)  # (A, 1, 1, M)
         steps = (bin_start[..., None] + (slot[:, None] + 0.5) / per_bin).flatten(1, 2)
         share = ((slot[:, None] < counts) / counts.clamp(min=1)).repeat(1, bins, 1)
     pos = start + steps * bin_size  # (A, bins * r, M)
     last = length - 1
-    share = ((pos >= -1.0) & (pos <= last + 1)) * share
-    pos = pos.clamp(min=0)
+    # length = last + 1 exactly (integer pixel counts)
+    share = ((pos >= -1.0) & (pos <= length)) * share
+    pos = pos.clamp_(min=0)
     low = torch.minimum(pos.floor(), last)  # mmcv: at the last pixel both corners are it,
     before_last = low < last  # with weights 1 and 0
     frac = (pos - low) * before_last * share
-    idx = torch.stack([low, low + before_last], -2).long()
+    idx = torch.stack([low, low + before_last], -2).to(index_dtype)
     wts = torch.stack([share - frac, frac], -2)
     return idx, wts
 
@@ -263,7 +294,7 @@ class _WeightedGather(torch.autograd.Function):
     def backward(ctx, grad: Tensor):
         idx, weights = ctx.saved_tensors
         bags, k = idx.shape
-        flat_idx, flat_w = idx.flatten(), weights.flatten()
+        flat_idx, flat_w = idx.flatten().long(), weights.flatten()
         keep = flat_w != 0  # the padded slots and the samples outside the map
         flat_idx, flat_w = flat_idx[keep], flat_w[keep]
         bag = torch.arange(bags, device=idx.device).repeat_interleave(k)[keep]
