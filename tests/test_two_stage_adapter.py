@@ -256,7 +256,7 @@ def test_memory_keeps_the_best_scoring_objects_with_their_box_embeddings():
         build('faster_rcnn', memory_objects=0, **NEIGHBOUR_EMBEDS)
 
 
-def test_box_embeds_sample_the_boxes_at_the_reembedding_sampling_ratio():
+def test_memory_embeddings_sample_the_boxes_at_the_reembedding_sampling_ratio():
     """adapter reembed_sampling_ratio=r: the memory's B_0 embeddings are the box head's
     on RoIAlign features with r x r samples per bin (the base's extractor otherwise, whose
     mmdet default 0 samples ceil(bin size) per axis, several times more on large boxes)."""
@@ -276,9 +276,9 @@ def test_box_embeds_sample_the_boxes_at_the_reembedding_sampling_ratio():
                           frame.boxes_xyxy[0]], 1)
         expected = adapter.embed_rois(one_sample(feats[:4], rois))
         own = default.adapter.embed_rois(default.adapter.roi_features(feats, rois))
-        got = adapter.box_embeds(frame)[0]
+        got = adapter.memory_entry(frame, embeds=True)[1][0]
         torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)
-        torch.testing.assert_close(default.adapter.box_embeds(frame)[0], own,
+        torch.testing.assert_close(default.adapter.memory_entry(frame, embeds=True)[1][0], own,
                                    atol=1e-5, rtol=1e-5)
         assert not torch.allclose(got, own, atol=1e-3)
 
@@ -334,7 +334,7 @@ def test_proposals_and_best_memory_adds_the_best_objects_regressed_boxes():
         assert torch.equal(kept.boxes_xyxy[0, :n], neighbour.state['rois'][0])
         assert torch.equal(kept.boxes_xyxy[0, n:], neighbour.boxes_xyxy[0, best])
         assert torch.equal(kept.embeds[0, :n], neighbour.embeds[0])
-        all_regressed = regressed.adapter.box_embeds(neighbour)[0]
+        all_regressed = regressed.adapter.memory_entry(neighbour, embeds=True)[1][0]
         torch.testing.assert_close(kept.embeds[0, n:], all_regressed[best],
                                    atol=1e-5, rtol=1e-5)
         head.memory_objects = 4

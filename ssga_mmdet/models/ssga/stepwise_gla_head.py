@@ -86,7 +86,7 @@ class StepwiseGLAHead(BaseModule):
             ``embed_rois`` (the base's frozen box head), so ``roi_extractor`` must give what
             that head reads (its channels and output size). With 'neighbour_embeds' L_i is
             the base's embedding of the neighbour's own box B_0 that overlaps the current
-            box best (``adapter.box_embeds``: a DETR query's decoder state, R-CNN's box head
+            box best (``adapter.memory_entry``: a DETR query's decoder state, R-CNN's box head
             on that box, or the proposal and its dE_0 with the two-stage adapter's
             ``memory_boxes='proposals'``), computed once, when the neighbour was the
             current frame; where no box reaches ``match_iou_thr``, the current object's own
@@ -243,9 +243,9 @@ class StepwiseGLAHead(BaseModule):
         (the references) and in the test memory alike: only what they read. The sampled
         feature levels (B, C, h, w) of ``feats``, for RoI-reading local features; and of its
         base objects ``frame`` (None when they are not read: glimpses), for 'matched' RoIs
-        its boxes B_0 (B, M, 4) (``adapter.memory_boxes_xyxy``: a two-stage adapter may keep
-        the proposals instead), for 'neighbour_embeds' also their embeddings (B, M, D)
-        (``adapter.box_embeds``). At test with
+        its boxes B_0 (B, M, 4) (``adapter.memory_entry``: a two-stage adapter may keep
+        the proposals instead), for 'neighbour_embeds' also their embeddings (B, M, D),
+        for ``confident_matches_only`` their scores (B, M). At test with
         ``roi_align='gather'`` the levels are stored channel-last in one buffer (same
         shapes and values, see ``one_pixel_table``), the table every later stage samples
         from, so the conversion happens once per frame instead of once per stage (training
@@ -268,11 +268,9 @@ class StepwiseGLAHead(BaseModule):
             keep = None  # (B, K) the best-scoring objects, or all of them
             if self.memory_objects is not None and self.memory_objects < frame.scores.shape[1]:
                 keep = frame.scores.detach().topk(self.memory_objects, dim=1).indices
-            boxes = adapter.memory_boxes_xyxy(frame, keep).detach()
-            scores = (adapter.memory_scores(frame, keep).detach()
-                      if self.confident_matches_only else None)
-            embeds = (adapter.box_embeds(frame, keep).detach()
-                      if self.local_features == NEIGHBOUR_EMBEDS else None)
+            boxes, embeds, scores = adapter.memory_entry(
+                frame, keep, scores=self.confident_matches_only,
+                embeds=self.local_features == NEIGHBOUR_EMBEDS)
             return NeighbourFrame(feats, boxes, embeds, frame_id, scores)
 
     def extract_rois(self, feats: Sequence[Tensor], rois: Tensor) -> Tensor:
@@ -317,7 +315,7 @@ class StepwiseGLAHead(BaseModule):
         (B, N, K), ``boxes`` B_i and ``prev_boxes`` B_{i-1} (B, N, 4) in the adapter's
         parametrisation, ``deltas`` (B, N, 4) and ``embeds`` (B, N, D).
 
-        Objects that only pad a batch (``frame.state['valid']`` False, two-stage frames)
+        Objects that only pad a batch (``frame.state['padding']`` True, two-stage frames)
         are no attention keys and do not count in the stop criterion.
         """
         if len(neighbours) > self.num_stages:
@@ -326,9 +324,7 @@ class StepwiseGLAHead(BaseModule):
             return []
         if delta is not None and delta < self.least_agreement:
             neighbours = neighbours[:1]  # every frame would stop after the first stage
-        valid = frame.state.get('valid')
-        # checked once per frame, not in every stage: a batch without padding has no mask
-        padding = None if valid is None or bool(valid.all()) else ~valid
+        padding = frame.state.get('padding')  # (B, N), or None: nothing pads the batch
         with profiled(HEAD):
             embeds, boxes, logits = frame.embeds, frame.boxes, frame.logits
             base_embeds = embeds.detach()  # dE_0: an unmatched object's own reference
@@ -381,10 +377,10 @@ class StepwiseGLAHead(BaseModule):
                                  if self.stop_on != 'embeds' else None)
                         similarity = self.similarity(
                             (new_embeds, probs, boxes_xyxy), (embeds, prev_probs, prev_xyxy))
-                        weights = (torch.maximum(scores, prev_scores) if weighted
-                                   else torch.ones_like(similarity))
-                        if valid is not None:
-                            weights = weights * valid
+                        weights = torch.maximum(scores, prev_scores) if weighted else None
+                        if padding is not None:
+                            weights = ((~padding).to(similarity.dtype) if weights is None
+                                       else weights * ~padding)
                         stop = self.agreement(similarity, weights) > delta
                     if stop:
                         break
@@ -466,14 +462,16 @@ class StepwiseGLAHead(BaseModule):
         return -1.0 if self.stop_on == 'embeds' else 0.0
 
     @staticmethod
-    def agreement(similarity: Tensor, scores: Tensor) -> float:
+    def agreement(similarity: Tensor, scores: Optional[Tensor] = None) -> float:
         """A frame's agreement from its objects' similarities (B, N) in [-1, 1] and scores
-        (B, N) in [0, 1]: each object's disagreement (1 - similarity) is weighted by its score
+        (B, N) in [0, 1] (None: all 1, objects unweighted): each object's disagreement (1 - similarity) is weighted by its score
         and the least agreeing object decides, 1 - max_n score_n * (1 - similarity_n). A frame
         stops only once every object it is confident about has settled, whatever its many
         background objects (a DETR's empty queries, R-CNN's background proposals) do; a mean
         over objects lets one object that still changes among settled ones stop the frame."""
-        disagreement = scores.detach().clamp(0, 1) * (1 - similarity.detach().clamp(-1, 1))
+        disagreement = 1 - similarity.detach().clamp(-1, 1)
+        if scores is not None:
+            disagreement = scores.detach().clamp(0, 1) * disagreement
         return float(1 - disagreement.max())
 
 
@@ -482,8 +480,8 @@ def pairwise_iou(boxes: Tensor, others: Tensor, eps: float = 1e-6) -> Tensor:
     (mode 'iou', the same eps, the same operations, so the same numbers) on one (B, N, M)
     plane per coordinate instead of (B, N, M, 2) corner pairs: fewer ops, each on contiguous
     memory, for a computation whose CPU time is all per-op cost and memory traffic."""
-    x1, y1, x2, y2 = (c[..., :, None] for c in boxes.unbind(-1))
-    ox1, oy1, ox2, oy2 = (c[..., None, :] for c in others.unbind(-1))
+    x1, y1, x2, y2 = boxes.unsqueeze(-2).unbind(-1)  # (B, N, 1) each
+    ox1, oy1, ox2, oy2 = others.unsqueeze(-3).unbind(-1)  # (B, 1, M) each
     inter = ((torch.minimum(x2, ox2) - torch.maximum(x1, ox1)).clamp_(min=0)
              * (torch.minimum(y2, oy2) - torch.maximum(y1, oy1)).clamp_(min=0))
     union = (x2 - x1) * (y2 - y1) + (ox2 - ox1) * (oy2 - oy1) - inter

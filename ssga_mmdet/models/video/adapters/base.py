@@ -54,21 +54,22 @@ class DetectorAdapter(metaclass=ABCMeta):
         box head, for families that have one (``StepwiseGLAHead(local_features='base_head')``)."""
         raise NotImplementedError(f'{type(self).__name__} has no box head that embeds RoIs')
 
-    def memory_boxes_xyxy(self, frame: FrameObjects, keep: Optional[Tensor] = None) -> Tensor:
-        """(B, M, 4) input-pixel x1y1x2y2 boxes a frame leaves in the memory for the later
-        frames' matching ('matched' RoIs, 'neighbour_embeds'): B_0, one per object, or with
-        ``keep`` (B, K) object indices those objects' only."""
-        return frame.boxes_xyxy if keep is None else take_rows(frame.boxes_xyxy, keep)
-
-    def box_embeds(self, frame: FrameObjects, keep: Optional[Tensor] = None) -> Tensor:
-        """(B, M, D): the base's embedding of each of ``memory_boxes_xyxy(frame, keep)``,
-        what ``local_features='neighbour_embeds'`` keeps of a frame. dE_0 itself where the
-        embedding is what predicted B_0 (a DETR query's decoder state)."""
-        return frame.embeds if keep is None else take_rows(frame.embeds, keep)
-
-    def memory_scores(self, frame: FrameObjects, keep: Optional[Tensor] = None) -> Tensor:
-        """(B, M): the base's confidence in each of ``memory_boxes_xyxy(frame, keep)``."""
-        return frame.scores if keep is None else torch.gather(frame.scores, 1, keep)
+    def memory_entry(self, frame: FrameObjects, keep: Optional[Tensor] = None,
+                     scores: bool = False, embeds: bool = False
+                     ) -> Tuple[Tensor, Optional[Tensor], Optional[Tensor]]:
+        """What a frame leaves in the memory for the later frames' matching ('matched'
+        RoIs, 'neighbour_embeds'), without gradient: (B, M, 4) input-pixel x1y1x2y2 boxes,
+        B_0, one per object, or with ``keep`` (B, K) object indices those objects' only;
+        with ``embeds`` the base's (B, M, D) embedding of each box, what
+        ``local_features='neighbour_embeds'`` keeps (dE_0 itself where the embedding is what
+        predicted B_0: a DETR query's decoder state); with ``scores`` the base's (B, M)
+        confidence in each (``confident_matches_only``); None where not asked for."""
+        if keep is None:
+            return (frame.boxes_xyxy.detach(), frame.embeds.detach() if embeds else None,
+                    frame.scores.detach() if scores else None)
+        return (take_rows(frame.boxes_xyxy, keep).detach(),
+                take_rows(frame.embeds, keep).detach() if embeds else None,
+                torch.gather(frame.scores, 1, keep).detach() if scores else None)
 
     @abstractmethod
     def to_xyxy(self, boxes: Tensor, frame: FrameObjects) -> Tensor:

@@ -23,6 +23,7 @@ head's loss on targets from the detector's R-CNN assigner and sampler (the last 
 stage's train_cfg for Cascade), applied to the boxes ``stage_targets`` names.
 """
 import copy
+import dataclasses
 import functools
 import math
 from typing import Dict, List, Optional, Sequence, Tuple
@@ -77,7 +78,7 @@ class TwoStageAdapter(DetectorAdapter):
             the score a frame reports ranks the well-placed duplicate first. None: every
             stage takes the R-CNN assigner's thresholds as they are.
         reembed_sampling_ratio (int, optional): RoIAlign samples per bin and axis when
-            ``box_embeds`` embeds a frame's B_0 for the memory (``GatherRoIAlign``'s). None:
+            ``memory_entry`` embeds a frame's B_0 for the memory (``GatherRoIAlign``'s). None:
             as the base's RoI extractor, whose mmdet default 0 takes ceil(bin size) per axis
             and pads every box's bins to the largest box's count; 2 reads a fixed 2 x 2, an
             approximation of the same embedding (the study note measures it). Only with a
@@ -86,7 +87,7 @@ class TwoStageAdapter(DetectorAdapter):
             matching, and whose embeddings ``local_features='neighbour_embeds'`` reads; each
             kept box comes with the box head's embedding of that very box.
             'regressed': B_0, the boxes the frame reports, embedded anew by the box head
-            (``box_embeds``), a second box-head pass per frame on ``num_objects`` RoIs, as
+            (``memory_entry``), a second box-head pass per frame on ``num_objects`` RoIs, as
             costly as the base's own. 'proposals': the RoIs the box head classified, with
             dE_0, the embeddings it computed from them anyway: no extra pass, but the
             current boxes are matched against the neighbour's loose proposals, and on each
@@ -146,7 +147,7 @@ class TwoStageAdapter(DetectorAdapter):
             rcnn_train_cfg = roi_head.train_cfg
         head = self.head
         check_bbox_head(head)
-        # box_embeds' RoIs, once per frame: mmcv's CPU RoIAlign loops value by value, the
+        # memory_entry's RoIs, once per frame: mmcv's CPU RoIAlign loops value by value, the
         # gather computes the same numbers at a fraction of its time (roi_sampler.py)
         extractor = self._stages[-1][0]
         unsupported = GatherRoIAlign.unsupported(extractor)
@@ -233,7 +234,8 @@ class TwoStageAdapter(DetectorAdapter):
                 metas: List[dict]) -> FrameObjects:
         """The R-CNN head(s) on the first ``num_objects`` of each image's score-sorted
         proposals (M_b, 4); a batch is padded to the largest count by repeating an image's
-        last proposal (or a zero box), marked invalid in ``state['valid']``."""
+        last proposal (or a zero box), marked invalid in ``state['valid']`` (and True in
+        ``state['padding']``, None when nothing pads)."""
         counts = [min(len(p), self.num_objects) for p in proposals]
         n = max(max(counts), 1)
         padded, valid = [], []
@@ -262,7 +264,10 @@ class TwoStageAdapter(DetectorAdapter):
         state = dict(
             rois=rois[:, 1:].view(b, n, 4), base_deltas=bbox_pred.view(b, n, -1),
             logit_sum=None if logit_sum is None else logit_sum.view(b, n, -1),
-            valid=torch.stack(valid), img_shapes=shapes, img_wh=img_wh)
+            valid=torch.stack(valid), img_shapes=shapes, img_wh=img_wh,
+            # (B, N) True for the objects that only pad the batch; None when none does,
+            # known from the counts without looking at a tensor
+            padding=None if all(c == n for c in counts) else ~torch.stack(valid))
         logits = cls_score.view(b, n, -1)
         return FrameObjects(feats=tuple(feats), embeds=embeds.view(b, n, -1), boxes=boxes,
                             boxes_xyxy=boxes, logits=logits, scores=self.scores(logits),
@@ -300,48 +305,33 @@ class TwoStageAdapter(DetectorAdapter):
             roi_feats = roi_head.shared_head(roi_feats)
         return shared_fc_features(self.head, roi_feats)
 
-    def memory_boxes_xyxy(self, frame: FrameObjects, keep: Optional[Tensor] = None) -> Tensor:
-        """(B, M, 4): B_0 ('regressed'), the proposals ('proposals'), or the proposals and
-        then the best objects' B_0 ('proposals_and_best'); ``keep`` (B, K) picks the objects
-        whose B_0 or proposal stays (the best objects' B_0 stay either way)."""
+    def memory_entry(self, frame: FrameObjects, keep: Optional[Tensor] = None,
+                     scores: bool = False, embeds: bool = False
+                     ) -> Tuple[Tensor, Optional[Tensor], Optional[Tensor]]:
+        """The boxes the memory keeps (``memory_boxes``): B_0 ('regressed'), the proposals
+        ('proposals'), or the proposals and then the B_0 of the ``reembed_objects``
+        best-scoring objects ('proposals_and_best'); ``keep`` (B, K) picks the objects
+        whose B_0 or proposal stays (the best objects' B_0 stay either way). Each box's
+        embedding is the box head's of that very box: dE_0 describes the head's input RoI
+        (the proposal), not the B_0 regressed from it, so a kept B_0 is embedded anew by the
+        same head (``embed_rois``), one RoI pass per frame on the boxes it keeps; a
+        proposal keeps its dE_0. A score is the object's, a proposal's and its B_0's
+        alike (the object the head scored from that proposal)."""
         if self.memory_boxes == 'regressed':
-            return super().memory_boxes_xyxy(frame, keep)
-        proposals = frame.state['rois'] if keep is None else take_rows(frame.state['rois'], keep)
+            boxes, _, kept_scores = super().memory_entry(frame, keep, scores)
+            return boxes, self.embed_boxes(frame, boxes) if embeds else None, kept_scores
+        # the proposals as the frame's boxes, each with its dE_0 and its object's score
+        entry = super().memory_entry(dataclasses.replace(frame, boxes_xyxy=frame.state['rois']),
+                                     keep, scores, embeds)
         if self.memory_boxes == 'proposals':
-            return proposals
-        return torch.cat([proposals, take_rows(frame.boxes_xyxy, self.best_objects(frame))], 1)
-
-    def box_embeds(self, frame: FrameObjects, keep: Optional[Tensor] = None) -> Tensor:
-        """(B, M, D), each of ``memory_boxes_xyxy(frame, keep)`` embedded by the box head.
-        dE_0 describes the head's input RoI (the proposal), not the B_0 regressed from it:
-        a kept B_0 is embedded anew by the same head (``embed_rois``), one RoI pass per
-        frame on the boxes it keeps; a proposal keeps its dE_0."""
-        if self.memory_boxes == 'regressed':
-            return self.embed_boxes(frame, frame.boxes_xyxy if keep is None
-                                    else take_rows(frame.boxes_xyxy, keep))
-        proposals = super().box_embeds(frame, keep)
-        if self.memory_boxes == 'proposals':
-            return proposals
-        best = take_rows(frame.boxes_xyxy, self.best_objects(frame))
-        return torch.cat([proposals, self.embed_boxes(frame, best)], 1)
-
-    def memory_scores(self, frame: FrameObjects, keep: Optional[Tensor] = None) -> Tensor:
-        """(B, M): each memory box's object score, a proposal's and its B_0's alike (the
-        object the head scored from that proposal)."""
-        scores = super().memory_scores(frame, keep)
-        if self.memory_boxes != 'proposals_and_best':
-            return scores
-        return torch.cat([scores, torch.gather(frame.scores, 1, self.best_objects(frame))], 1)
-
-    def best_objects(self, frame: FrameObjects) -> Tensor:
-        """(B, K) indices of the ``reembed_objects`` best-scoring objects (all, if fewer),
-        found once per frame: ``memory_boxes_xyxy`` and ``box_embeds`` both read them."""
-        best = frame.state.get('best_objects')
-        if best is None:
-            scores = frame.scores.detach()
-            best = scores.topk(min(self.reembed_objects, scores.shape[1]), dim=1).indices
-            frame.state['best_objects'] = best
-        return best
+            return entry
+        all_scores = frame.scores.detach()
+        best = all_scores.topk(min(self.reembed_objects, all_scores.shape[1]), dim=1).indices
+        best_boxes = take_rows(frame.boxes_xyxy, best).detach()
+        best_entry = (best_boxes, self.embed_boxes(frame, best_boxes) if embeds else None,
+                      torch.gather(all_scores, 1, best) if scores else None)
+        return tuple(None if kept is None else torch.cat([kept, more], 1)
+                     for kept, more in zip(entry, best_entry))
 
     def embed_boxes(self, frame: FrameObjects, boxes: Tensor) -> Tensor:
         """(B, M, 4) input-pixel boxes -> (B, M, D) their box-head embeddings on the frame's
