@@ -464,11 +464,12 @@ class StepwiseGLAHead(BaseModule):
     @staticmethod
     def agreement(similarity: Tensor, scores: Optional[Tensor] = None) -> float:
         """A frame's agreement from its objects' similarities (B, N) in [-1, 1] and scores
-        (B, N) in [0, 1] (None: all 1, objects unweighted): each object's disagreement (1 - similarity) is weighted by its score
-        and the least agreeing object decides, 1 - max_n score_n * (1 - similarity_n). A frame
-        stops only once every object it is confident about has settled, whatever its many
-        background objects (a DETR's empty queries, R-CNN's background proposals) do; a mean
-        over objects lets one object that still changes among settled ones stop the frame."""
+        (B, N) in [0, 1] (None: all 1, the objects unweighted): each object's disagreement
+        (1 - similarity) is weighted by its score and the least agreeing object decides,
+        1 - max_n score_n * (1 - similarity_n). A frame stops only once every object it is
+        confident about has settled, whatever its many background objects (a DETR's empty
+        queries, R-CNN's background proposals) do; a mean over objects lets one object that
+        still changes among settled ones stop the frame."""
         disagreement = 1 - similarity.detach().clamp(-1, 1)
         if scores is not None:
             disagreement = scores.detach().clamp(0, 1) * disagreement
