@@ -290,9 +290,18 @@ def test_padded_objects_change_nothing_for_the_valid_ones():
     alone, alone_nb = frame_and_neighbours(model, [few], [meta])
     batch, batch_nb = frame_and_neighbours(model, [many, few], [meta, meta])
     assert batch.state['valid'][1].sum() == 6 and not batch.state['valid'][1, 6:].any()
+    # the adapter marks what pads, and says so without a mask when nothing does
+    assert torch.equal(batch.state['padding'], ~batch.state['valid'])
+    assert alone.state['padding'] is None
     with torch.no_grad():
         ref = model.ssga_head(alone, alone_nb, model.adapter)
         out = model.ssga_head(batch, batch_nb, model.adapter)
+        # a padded batch through the stop criterion, weighted ('predictions') or not
+        for stop_on in ('scores', 'predictions'):
+            model.ssga_head.stop_on = stop_on
+            stopped = model.ssga_head(batch, batch_nb, model.adapter, delta=0.5)
+            assert 1 <= len(stopped) <= len(batch_nb)
+            assert torch.isfinite(stopped[-1]['logits']).all()
     for r, o in zip(ref, out):
         for key in ('embeds', 'logits', 'boxes'):
             torch.testing.assert_close(o[key][1, :6], r[key][0], atol=1e-3, rtol=1e-4)
