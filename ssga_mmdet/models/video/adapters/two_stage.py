@@ -457,15 +457,17 @@ def decode_xywh_deltas(coder: DeltaXYWHBBoxCoder, boxes: Tensor, deltas: Tensor,
     d = deltas * coder_constant(tuple(coder.stds), deltas.dtype, deltas.device)
     if any(coder.means):  # + 0 changes no number
         d = d + coder_constant(tuple(coder.means), deltas.dtype, deltas.device)
-    pxy = (boxes[..., :2] + boxes[..., 2:]) * 0.5
-    pwh = boxes[..., 2:] - boxes[..., :2]
-    dxy_wh = pwh * d[..., :2]
+    low, high = boxes.split(2, -1)  # x1y1, x2y2: one op for both halves
+    dxy, dwh = d.split(2, -1)
+    pxy = (low + high) * 0.5
+    pwh = high - low
+    dxy_wh = pwh * dxy
     max_ratio = abs(math.log(WH_RATIO_CLIP))
     if coder.add_ctr_clamp:
         dxy_wh = dxy_wh.clamp(min=-coder.ctr_clamp, max=coder.ctr_clamp)
-        dwh = d[..., 2:].clamp(max=max_ratio)
+        dwh = dwh.clamp(max=max_ratio)
     else:
-        dwh = d[..., 2:].clamp(min=-max_ratio, max=max_ratio)
+        dwh = dwh.clamp(min=-max_ratio, max=max_ratio)
     gxy = pxy + dxy_wh
     half = pwh * dwh.exp() * 0.5
     decoded = torch.cat([gxy - half, gxy + half], -1)
