@@ -29,6 +29,7 @@ import math
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import torch
+import torch.nn.functional as F
 from mmdet.models.roi_heads import CascadeRoIHead
 from mmdet.models.roi_heads.bbox_heads import ConvFCBBoxHead
 from mmdet.models.task_modules.coders import DeltaXYWHBBoxCoder
@@ -435,12 +436,13 @@ class TwoStageAdapter(DetectorAdapter):
             logits = (logit_sum + logits) / len(self._stages)
         results = []
         for b, sample in enumerate(data_samples):
-            keep = frame.state['valid'][b]
+            # a boolean mask costs a sync and a copy per tensor: only where something pads
+            keep = slice(None) if frame.state['padding'] is None else frame.state['valid'][b]
             if deltas is None:
                 rois, bbox_pred = frame.state['rois'][b, keep], frame.state['base_deltas'][b, keep]
             else:
                 rois, bbox_pred = boxes[b, keep], None  # already decoded and clipped
-            rois = torch.cat([rois.new_full((len(rois), 1), b), rois], 1)
+            rois = F.pad(rois, (1, 0), value=b)  # the batch index first
             results.append(head._predict_by_feat_single(
                 rois, logits[b, keep], bbox_pred, sample.metainfo, rescale=rescale,
                 rcnn_test_cfg=self.detector.roi_head.test_cfg))
