@@ -269,8 +269,8 @@ class StepwiseGLAHead(BaseModule):
             if self.memory_objects is not None and self.memory_objects < frame.scores.shape[1]:
                 keep = frame.scores.detach().topk(self.memory_objects, dim=1).indices
             boxes, embeds, scores = adapter.memory_entry(
-                frame, keep, scores=self.confident_matches_only,
-                embeds=self.local_features == NEIGHBOUR_EMBEDS)
+                frame, keep, embeds=self.local_features == NEIGHBOUR_EMBEDS,
+                scores=self.confident_matches_only)
             return NeighbourFrame(feats, boxes, embeds, frame_id, scores)
 
     def extract_rois(self, feats: Sequence[Tensor], rois: Tensor) -> Tensor:
@@ -325,6 +325,8 @@ class StepwiseGLAHead(BaseModule):
         if delta is not None and delta < self.least_agreement:
             neighbours = neighbours[:1]  # every frame would stop after the first stage
         padding = frame.state.get('padding')  # (B, N), or None: nothing pads the batch
+        # the stop criterion's weight of each object: 0 for those that only pad the batch
+        unpadded = None if padding is None else (~padding).to(frame.scores.dtype)
         with profiled(HEAD):
             embeds, boxes, logits = frame.embeds, frame.boxes, frame.logits
             base_embeds = embeds.detach()  # dE_0: an unmatched object's own reference
@@ -378,9 +380,8 @@ class StepwiseGLAHead(BaseModule):
                         similarity = self.similarity(
                             (new_embeds, probs, boxes_xyxy), (embeds, prev_probs, prev_xyxy))
                         weights = torch.maximum(scores, prev_scores) if weighted else None
-                        if padding is not None:
-                            weights = ((~padding).to(similarity.dtype) if weights is None
-                                       else weights * ~padding)
+                        if unpadded is not None:
+                            weights = unpadded if weights is None else weights * unpadded
                         stop = self.agreement(similarity, weights) > delta
                     if stop:
                         break

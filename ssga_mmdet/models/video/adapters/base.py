@@ -55,7 +55,7 @@ class DetectorAdapter(metaclass=ABCMeta):
         raise NotImplementedError(f'{type(self).__name__} has no box head that embeds RoIs')
 
     def memory_entry(self, frame: FrameObjects, keep: Optional[Tensor] = None,
-                     scores: bool = False, embeds: bool = False
+                     embeds: bool = False, scores: bool = False
                      ) -> Tuple[Tensor, Optional[Tensor], Optional[Tensor]]:
         """What a frame leaves in the memory for the later frames' matching ('matched'
         RoIs, 'neighbour_embeds'), without gradient: (B, M, 4) input-pixel x1y1x2y2 boxes,

@@ -307,7 +307,7 @@ class TwoStageAdapter(DetectorAdapter):
         return shared_fc_features(self.head, roi_feats)
 
     def memory_entry(self, frame: FrameObjects, keep: Optional[Tensor] = None,
-                     scores: bool = False, embeds: bool = False
+                     embeds: bool = False, scores: bool = False
                      ) -> Tuple[Tensor, Optional[Tensor], Optional[Tensor]]:
         """The boxes the memory keeps (``memory_boxes``): B_0 ('regressed'), the proposals
         ('proposals'), or the proposals and then the B_0 of the ``reembed_objects``
@@ -319,11 +319,11 @@ class TwoStageAdapter(DetectorAdapter):
         proposal keeps its dE_0. A score is the object's, a proposal's and its B_0's
         alike (the object the head scored from that proposal)."""
         if self.memory_boxes == 'regressed':
-            boxes, _, kept_scores = super().memory_entry(frame, keep, scores)
+            boxes, _, kept_scores = super().memory_entry(frame, keep, scores=scores)
             return boxes, self.embed_boxes(frame, boxes) if embeds else None, kept_scores
         # the proposals as the frame's boxes, each with its dE_0 and its object's score
         entry = super().memory_entry(dataclasses.replace(frame, boxes_xyxy=frame.state['rois']),
-                                     keep, scores, embeds)
+                                     keep, embeds, scores)
         if self.memory_boxes == 'proposals':
             return entry
         all_scores = frame.scores.detach()
