@@ -350,6 +350,45 @@ def test_proposals_and_best_memory_adds_the_best_objects_regressed_boxes():
             build('faster_rcnn', adapter=adapter_cfg, **NEIGHBOUR_EMBEDS)
 
 
+@pytest.mark.parametrize('local_features', ['roi_conv', 'neighbour_embeds'])
+def test_ssgas_part_of_a_test_frame_runs_in_inference_mode_its_detections_stay_editable(
+        local_features):
+    """Without gradients (mmengine's test loop) what SSGA makes of a frame, the memory
+    entry's tables or embeddings and the stages' outputs, is made under inference_mode, the
+    base's objects are not; the
+    detections a frame reports are ordinary tensors (hooks and users edit them in place);
+    with gradients on nothing is made under it; and training goes on after a test pass
+    whose entries are still in the memory, one of them waiting to be written over."""
+    model = build('faster_rcnn', num_stages=2, **LOCAL_FEATURES[local_features])
+    perturb_stages(model)
+    model.eval()
+    model.ssga_head.delta = 1.0
+    images = torch.randn(1, 5, 3, H, W)
+    with torch.no_grad():
+        out = model.predict(images[:, :4], [clip(4)])[0]  # 4 frames, 2 kept: 2 dropped
+        for sample in out:
+            sample.pred_instances.bboxes.add_(1.0)  # refused on an inference tensor
+            sample.pred_instances.scores.mul_(1.0)
+        # what remember computes: the pixel table the stages sample, or the boxes' embeddings
+        entries = [entry for _, entry in model.memory.frames] + [model._recycled]
+        made = [t for e in entries for t in (*e.feats, e.embeds) if t is not None]
+        assert len(made) >= 3 and all(t.is_inference() for t in made)
+        frame, current, outputs = model.refine_frame(
+            images[0, 4:], frame_sample(4, img_id=104, with_gt=False), 4, delta=1.0)
+    assert len(outputs) == 2 and not frame.logits.is_inference()
+    assert all(o[k].is_inference() for o in outputs for k in ('logits', 'boxes', 'embeds'))
+
+    model.train()
+    losses = model.loss(torch.randn(2, 3, 3, H, W), [train_sample(5, [3, 4]),
+                                                     train_sample(7, [7, 6])])
+    model.parse_losses(losses)[0].backward()
+    model.eval()
+    frame, _, outputs = model.refine_frame(  # with gradients: ordinary tensors that carry them
+        images[0, 4:], frame_sample(5, img_id=105, with_gt=False), 5, delta=1.0)
+    assert outputs and not any(o['logits'].is_inference() for o in outputs)
+    assert all(o['logits'].requires_grad for o in outputs)
+
+
 @pytest.mark.parametrize('memory_boxes', ['regressed', 'proposals', 'proposals_and_best'])
 @pytest.mark.parametrize('memory_objects,confident', [(None, False), (5, False), (None, True)])
 def test_neighbour_embeds_train_and_predict_online(memory_objects, confident, memory_boxes):
