@@ -357,8 +357,9 @@ def test_ssgas_part_of_a_test_frame_runs_in_inference_mode_its_detections_stay_e
     entry's tables or embeddings and the stages' outputs, is made under inference_mode, the
     base's objects are not; the
     detections a frame reports are ordinary tensors (hooks and users edit them in place);
-    with gradients on nothing is made under it; and training goes on after a test pass
-    whose entries are still in the memory, one of them waiting to be written over."""
+    with gradients on nothing is made under it, nor written over an entry made under it; and
+    training goes on after a test pass whose entries are still in the memory, one of them
+    waiting to be written over."""
     model = build('faster_rcnn', num_stages=2, **LOCAL_FEATURES[local_features])
     perturb_stages(model)
     model.eval()
@@ -383,6 +384,9 @@ def test_ssgas_part_of_a_test_frame_runs_in_inference_mode_its_detections_stay_e
                                                      train_sample(7, [7, 6])])
     model.parse_losses(losses)[0].backward()
     model.eval()
+    with torch.no_grad():
+        model.predict(images[:, :4], [clip(4)])
+    assert model._recycled is not None  # an entry made in inference mode
     frame, _, outputs = model.refine_frame(  # with gradients: ordinary tensors that carry them
         images[0, 4:], frame_sample(5, img_id=105, with_gt=False), 5, delta=1.0)
     assert outputs and not any(o['logits'].is_inference() for o in outputs)

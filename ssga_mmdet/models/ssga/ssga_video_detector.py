@@ -129,13 +129,15 @@ class SSGAVideoDetector(BaseVideoDetector):
         the memory itself is left as it is (``predict_frame`` pushes the frame)."""
         head = self.ssga_head
         frame, _ = self.adapter.frame_objects(self.adapter.extract_feat(image), [data_sample])
-        recycled, self._recycled = self._recycled, None  # written over at most once
         # SSGA's own part of a test frame, a few hundred small ops whose CPU time is mostly
         # per-op bookkeeping, runs under inference_mode: no version counters, no view
         # tracking. What it makes (the memory entry, the stages' outputs) is then read
         # outside it, never written in place; the base detector above runs as the caller
         # runs it (mmengine's test loop: no_grad), as the plain detector does.
-        with torch.inference_mode(not torch.is_grad_enabled()):
+        inference = not torch.is_grad_enabled()
+        # written over at most once, and only in inference mode, where its table was made
+        recycled, self._recycled = self._recycled if inference else None, None
+        with torch.inference_mode(inference):
             current = head.remember(frame.feats, frame, self.adapter, frame_id, recycled)
             rng = (random.Random(f'{data_sample.metainfo.get("video_id")}/{frame_id}')
                    if self.stage_order == 'random' else None)
