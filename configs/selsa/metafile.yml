@@ -27,11 +27,11 @@ Models:
   - Task: Video Object Detection
     Dataset: ToyVID
     Metrics:
-      box AP: 20.1
-      box AP@0.5: 33.9
-      box AP@0.5 (degraded frames): 22.1
-      box AP@0.5 (clean frames): 39.3
-      VID AP@0.5: 34.4
+      box AP: 21.6
+      box AP@0.5: 35.3
+      box AP@0.5 (degraded frames): 20.1
+      box AP@0.5 (clean frames): 41.3
+      VID AP@0.5: 35.4
   Weights: not released
 - Name: selsa_faster-rcnn_r50_fpn_8xb1-7e_imagenetvid
   In Collection: SELSA

@@ -59,11 +59,11 @@ Models:
   - Task: Video Object Detection
     Dataset: ToyVID
     Metrics:
-      box AP: 17.6
-      box AP@0.5: 24.8
-      box AP@0.5 (degraded frames): 17.4
-      box AP@0.5 (clean frames): 29.8
-      VID AP@0.5: 25.2
+      box AP: 24.5
+      box AP@0.5: 33.5
+      box AP@0.5 (degraded frames): 21.0
+      box AP@0.5 (clean frames): 38.9
+      VID AP@0.5: 33.7
   Weights: not released
 - Name: ssga_dino-4scale_r50_8xb1-7e_imagenetvid
   In Collection: SSGA-Net
@@ -82,11 +82,11 @@ Models:
   - Task: Video Object Detection
     Dataset: ToyVID
     Metrics:
-      box AP: 24.8
-      box AP@0.5: 39.5
-      box AP@0.5 (degraded frames): 31.7
-      box AP@0.5 (clean frames): 42.8
-      VID AP@0.5: 39.8
+      box AP: 26.7
+      box AP@0.5: 43.0
+      box AP@0.5 (degraded frames): 34.5
+      box AP@0.5 (clean frames): 46.8
+      VID AP@0.5: 43.1
   Weights: not released
 - Name: ssga_faster-rcnn_r50_fpn_8xb1-7e_imagenetvid
   In Collection: SSGA-Net
