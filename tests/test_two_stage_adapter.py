@@ -355,11 +355,10 @@ def test_ssgas_part_of_a_test_frame_runs_in_inference_mode_its_detections_stay_e
         local_features):
     """Without gradients (mmengine's test loop) what SSGA makes of a frame, the memory
     entry's tables or embeddings and the stages' outputs, is made under inference_mode, the
-    base's objects are not; the
-    detections a frame reports are ordinary tensors (hooks and users edit them in place);
-    with gradients on nothing is made under it, nor written over an entry made under it; and
-    training goes on after a test pass whose entries are still in the memory, one of them
-    waiting to be written over."""
+    base's objects are not; the detections a frame reports are ordinary tensors (hooks and
+    users edit them in place); with gradients on nothing is made under it, nor written over
+    an entry made under it; and training goes on after a test pass whose entries are still
+    in the memory, one of them waiting to be written over."""
     model = build('faster_rcnn', num_stages=2, **LOCAL_FEATURES[local_features])
     perturb_stages(model)
     model.eval()

@@ -134,10 +134,8 @@ class SSGAVideoDetector(BaseVideoDetector):
         # tracking. What it makes (the memory entry, the stages' outputs) is then read
         # outside it, never written in place; the base detector above runs as the caller
         # runs it (mmengine's test loop: no_grad), as the plain detector does.
-        inference = not torch.is_grad_enabled()
-        # written over at most once, and only in inference mode, where its table was made
-        recycled, self._recycled = self._recycled if inference else None, None
-        with torch.inference_mode(inference):
+        recycled, self._recycled = self._recycled, None  # written over at most once
+        with torch.inference_mode(not torch.is_grad_enabled()):
             current = head.remember(frame.feats, frame, self.adapter, frame_id, recycled)
             rng = (random.Random(f'{data_sample.metainfo.get("video_id")}/{frame_id}')
                    if self.stage_order == 'random' else None)

@@ -72,14 +72,15 @@ def channel_last_copy(feats: Sequence[Tensor], out: Optional[Tensor] = None) -> 
     tensor value by value, several times slower on the CPU, and writing in place reads each
     level once (a concatenation first would copy all of them twice).
 
-    Into ``out`` when it is a (rows, C) table of the same dtype and device (then returned),
-    else into a new one: a frame's table at R-50 sizes (256 channels at 600x1000, ~50 MB) is
-    fresh memory the system maps page by page on first write, which costs about twice the
-    copy itself."""
+    Into ``out`` when it is a (rows, C) table of the same dtype and device that may be
+    written here (an inference tensor only in inference mode; then returned), else into a new
+    one: a frame's table at R-50 sizes (256 channels at 600x1000, ~50 MB) is fresh memory the
+    system maps page by page on first write, which costs about twice the copy itself."""
     c = feats[0].shape[1]
     rows = sum(f.numel() for f in feats) // c
     if not (out is not None and out.shape == (rows, c) and out.dtype == feats[0].dtype
-            and out.device == feats[0].device and out.is_contiguous()):
+            and out.device == feats[0].device and out.is_contiguous()
+            and (not out.is_inference() or torch.is_inference_mode_enabled())):
         out = feats[0].new_empty(rows, c)
     start = 0
     for f in feats:
