@@ -23,6 +23,7 @@ from ssga_mmdet.models.ssga.global_local_stage import (GlobalLocalStage, RoIProj
                                                        cross_attention, profiled)
 from ssga_mmdet.models.ssga.stepwise_gla_head import pairwise_iou
 from ssga_mmdet.models.video.adapters.two_stage import TwoStageAdapter, decode_xywh_deltas
+from ssga_mmdet.models.video import roi_sampler
 from ssga_mmdet.models.video.frame_objects import take_rows
 from ssga_mmdet.models.video.roi_sampler import (GatherRoIAlign, channel_last_copy,
                                                  one_pixel_table, pixel_table, shared_table)
@@ -124,16 +125,27 @@ def test_gather_roi_align_refuses_what_it_does_not_compute():
             GatherRoIAlign(ext)
 
 
-def test_channel_last_copy_is_the_permuted_levels_with_their_gradients():
-    gen = torch.Generator().manual_seed(5)
-    feats = [torch.randn(3, 8, h, h + 2, generator=gen, requires_grad=True) for h in (12, 6, 3)]
-    expected = torch.cat([f.permute(0, 2, 3, 1).reshape(-1, 8) for f in feats])
-    got = channel_last_copy(feats)
-    assert got.is_contiguous() and torch.equal(got, expected)
-    weights = torch.randn(expected.shape, generator=gen)
-    reference = torch.autograd.grad((expected * weights).sum(), feats)
-    for a, b in zip(torch.autograd.grad((got * weights).sum(), feats), reference):
-        assert torch.equal(a, b)
+@pytest.mark.parametrize('threads', [1, 2])
+def test_channel_last_copy_is_the_permuted_levels_with_their_gradients(threads, monkeypatch):
+    # passes of 2 tiles of 16 pixels: the 17 x 19 level 10 passes and a 3-pixel rest, the
+    # 7 x 9 one two passes (2 tiles, 1) and a 15-pixel rest; the 3 x 5 one ATen's copy
+    monkeypatch.setattr(roi_sampler, 'PASS_BYTES', 2 * 16 * 8 * 4)
+    monkeypatch.setattr(roi_sampler, 'TILED_BYTES', 64 * 8 * 4)  # all but the 3 x 5 level
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)  # 1: ATen's transposed copy, 2: the tiled one
+    try:
+        gen = torch.Generator().manual_seed(5)
+        feats = [torch.randn(3, 8, h, h + 2, generator=gen, requires_grad=True)
+                 for h in (17, 7, 3)]
+        expected = torch.cat([f.permute(0, 2, 3, 1).reshape(-1, 8) for f in feats])
+        got = channel_last_copy(feats)
+        assert got.is_contiguous() and torch.equal(got, expected)
+        weights = torch.randn(expected.shape, generator=gen)
+        reference = torch.autograd.grad((expected * weights).sum(), feats)
+        for a, b in zip(torch.autograd.grad((got * weights).sum(), feats), reference):
+            assert torch.equal(a, b)
+    finally:
+        torch.set_num_threads(previous)
 
 
 def test_take_rows_is_the_gather_of_each_images_rows():
@@ -207,8 +219,15 @@ def test_roi_projection_is_the_grouped_conv_with_the_same_parameters():
     conv.load_state_dict(proj.state_dict())  # same names and shapes: checkpoints load
     x = torch.randn(30, 64, 7, 7)
     torch.testing.assert_close(proj(x), conv(x), atol=1e-5, rtol=1e-5)
-    x = x.contiguous(memory_format=torch.channels_last)
-    torch.testing.assert_close(proj(x), conv(x), atol=1e-5, rtol=1e-5)
+    # channel-last (the gather's RoIs): multiplied in that order by the kernel permuted
+    x = x.contiguous(memory_format=torch.channels_last).requires_grad_()
+    got, expected = proj(x), conv(x)
+    torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)
+    weights = torch.randn(got.shape)
+    for a, b in zip(torch.autograd.grad((got * weights).sum(), [x, proj.weight, proj.bias]),
+                    torch.autograd.grad((expected * weights).sum(),
+                                        [x, conv.weight, conv.bias])):
+        torch.testing.assert_close(a, b, atol=1e-4, rtol=1e-4)
     bigger = torch.randn(2, 64, 9, 9)  # not S x S: the convolution itself
     torch.testing.assert_close(proj(bigger), conv(bigger))
 

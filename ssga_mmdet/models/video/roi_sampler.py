@@ -68,9 +68,8 @@ def shared_table(feats: Sequence[Tensor]) -> Optional[Tensor]:
 def channel_last_copy(feats: Sequence[Tensor], out: Optional[Tensor] = None) -> Tensor:
     """(sum_l B*h_l*w_l, C): the levels' pixels copied channel-last, level after level, each
     image's level written into its rows of one buffer as the transpose of its (C, h*w)
-    matrix: ATen copies a transposed 2-D matrix in cache-sized blocks but a permuted 4-D
-    tensor value by value, several times slower on the CPU, and writing in place reads each
-    level once (a concatenation first would copy all of them twice).
+    matrix (``transpose_into``); writing in place reads each level once (a concatenation
+    first would copy all of them twice).
 
     Into ``out`` when it is a (rows, C) table of the same dtype and device that may be
     written here (an inference tensor only in inference mode; then returned), else into a new
@@ -86,9 +85,43 @@ def channel_last_copy(feats: Sequence[Tensor], out: Optional[Tensor] = None) -> 
     for f in feats:
         h, w = f.shape[2:]
         for image in f:  # (C, h, w)
-            out[start:start + h * w].copy_(image.reshape(c, h * w).t())
+            transpose_into(out[start:start + h * w], image.reshape(c, h * w))
             start += h * w
     return out
+
+
+# transpose_into's tiles: TILE_PIXELS pixels of all channels (16 KB at 256 channels) are
+# transposed while they stay in the L1 cache; a pass goes through at most PASS_BYTES of tiles,
+# which stay in the L2 cache and which the allocator keeps from pass to pass. Matrices below
+# TILED_BYTES stay in the caches, where ATen's own loop is as fast.
+TILE_PIXELS = 16
+PASS_BYTES = 2**20
+TILED_BYTES = 2**20
+
+
+def transpose_into(out: Tensor, src: Tensor) -> None:
+    """Writes the (C, P) matrix ``src`` transposed into the contiguous (P, C) ``out``. On the
+    CPU ATen copies a transposed matrix in a blocked loop on one thread whatever torch's
+    thread count, and a permuted copy value by value misses the cache at every channel; with
+    more than one thread a large matrix is copied by two copies that each read and write runs
+    of contiguous values, (C, P) -> tiles (P/16, C, 16), then each tile (C, 16) -> (16, C),
+    both vectorised on torch's threads (with one, ATen's loop is the faster; on a GPU ATen's
+    copy is one kernel). Same values, same gradients."""
+    c, p = src.shape
+    if not (src.device.type == 'cpu' and torch.get_num_threads() > 1
+            and src.numel() * src.element_size() >= TILED_BYTES):
+        out.copy_(src.t())
+        return
+    whole = p - p % TILE_PIXELS
+    step = max(TILE_PIXELS,
+               PASS_BYTES // (c * src.element_size()) // TILE_PIXELS * TILE_PIXELS)
+    for a in range(0, whole, step):
+        k = min(step, whole - a)
+        tiles = src.new_empty(k // TILE_PIXELS, c, TILE_PIXELS)
+        tiles.copy_(src[:, a:a + k].unflatten(1, tiles.shape[::2]).transpose(0, 1))
+        out[a:a + k].view(k // TILE_PIXELS, TILE_PIXELS, c).copy_(tiles.transpose(1, 2))
+    if whole < p:  # the last p % 16 pixels
+        out[whole:].copy_(src[:, whole:].t())
 
 
 class GatherRoIAlign(nn.Module):
