@@ -47,15 +47,26 @@ class RoIProjection(nn.Conv2d):
     (REGO's), computed as one batched matmul over the groups when the input is S x S: a
     convolution whose kernel covers its whole input is a matrix product per group, and CPU
     convolution kernels run a grouped one group by group and RoI by RoI. Same parameters as
-    ``nn.Conv2d(C, H, S, groups=g)`` (checkpoints load unchanged), same result."""
+    ``nn.Conv2d(C, H, S, groups=g)`` (checkpoints load unchanged), same result.
+
+    A channel-last input (the gather's RoIs) is multiplied in its own order, (S, S, C/g) per
+    RoI and group, by the kernel permuted to that order: regrouping it into the kernel's
+    (C/g, S, S) order would copy every value on its own, while taking each group's channels
+    out of channel-last moves runs of C/g values, and the kernel is the smaller tensor."""
 
     def forward(self, x: Tensor) -> Tensor:
         if (tuple(x.shape[-2:]) != self.kernel_size or self.padding != (0, 0)
                 or self.dilation != (1, 1)):
             return super().forward(x)
-        m, g = len(x), self.groups
-        x = x.reshape(m, g, -1).transpose(0, 1)  # (g, M, C/g*S*S)
-        weight = self.weight.view(g, self.out_channels // g, -1).transpose(1, 2)
+        m, c, g = len(x), self.in_channels, self.groups
+        weight = self.weight.view(g, self.out_channels // g, c // g, -1)  # (g, H/g, C/g, S*S)
+        if x.permute(0, 2, 3, 1).is_contiguous():  # a copy of runs of C/g values
+            x = x.permute(0, 2, 3, 1).reshape(m, -1, g, c // g)  # (M, S*S, g, C/g)
+            x = x.permute(2, 0, 1, 3).reshape(g, m, -1)  # (g, M, S*S*C/g)
+            weight = weight.permute(0, 3, 2, 1).reshape(g, x.shape[-1], -1)
+        else:  # contiguous: a view
+            x = x.reshape(m, g, -1).transpose(0, 1)  # (g, M, C/g*S*S)
+            weight = weight.flatten(2).transpose(1, 2)  # (g, C/g*S*S, H/g)
         if self.bias is None:
             out = torch.bmm(x, weight)
         else:
