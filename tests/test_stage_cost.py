@@ -398,7 +398,7 @@ def test_a_dropped_frames_table_is_written_over_only_once_no_frame_reads_it():
 @pytest.mark.parametrize('local_features', ['roi_conv', 'base_head'])
 def test_rois_read_block_by_block_give_the_stages_of_one_read(local_features, monkeypatch):
     """On the CPU the head reads a neighbour's RoIs in blocks of ROI_BLOCK_BYTES of RoI
-    features (a few MB: the allocator keeps them); the stages are those of one read."""
+    features (at most 8 MB: the allocator keeps them); the stages are those of one read."""
     import ssga_mmdet.models.ssga.stepwise_gla_head as head_module
     model = build(num_stages=2, local_features=local_features)
     gen = torch.Generator().manual_seed(9)
@@ -410,7 +410,7 @@ def test_rois_read_block_by_block_give_the_stages_of_one_read(local_features, mo
                         lambda feats, rois: reads.append(len(rois)) or extract(feats, rois))
     with torch.no_grad():
         whole = model.ssga_head(frame, neighbours, model.adapter)
-        assert reads == [20, 20]  # 20 RoIs of 256 x 7 x 7: one block of 4 MB per stage
+        assert reads == [20, 20]  # 20 RoIs of 256 x 7 x 7: one block of 8 MB per stage
         reads.clear()
         per_roi = 256 * 7 * 7 * 4
         monkeypatch.setattr(head_module, 'ROI_BLOCK_BYTES', 6 * per_roi + 1)

@@ -41,7 +41,7 @@ DEFAULT_ROI_EXTRACTOR = dict(
     out_channels=256,
     featmap_strides=[8, 16, 32, 64])
 # RoI features read at once on the CPU (``StepwiseGLAHead.local_from_rois`` says why)
-ROI_BLOCK_BYTES = 4 * 2**20
+ROI_BLOCK_BYTES = 8 * 2**20
 STOP_ON = ('predictions', 'embeds', 'scores')
 TEST_SCORES = ('last', 'mean')
 TEST_CFG_KEYS = ('delta', 'stop_on', 'max_stages', 'scores', 'temperature')  # one home each
@@ -286,10 +286,12 @@ class StepwiseGLAHead(BaseModule):
         """L_i (B*N, H) of the (B*N, 5) rois on a neighbour's levels: R, for 'base_head' the
         base's frozen box head on its output, then the stage's projection. On the CPU the
         rois go through in blocks of at most ``ROI_BLOCK_BYTES`` of RoI features: all 300
-        RoIs at once make ~8-15 MB intermediates (R-50 configs) that the C allocator maps
-        anew page by page at every stage (7,300 page faults a stage at Deformable DETR's
-        7 x 7 x 256, half the stage's time), while blocks a few MB large stay allocated
-        between uses; on a GPU the caching allocator keeps them either way."""
+        RoIs of Deformable DETR's 7 x 7 x 256 at once make ~15 MB intermediates that the C
+        allocator maps anew page by page at every stage, which costs more than the stage's
+        arithmetic, while blocks up to 8 MB stay allocated between uses (the R-50 Faster
+        R-CNN's 300 RoIs of 5 x 5 x 256 are one block: each block repeats the gather's index
+        arithmetic and the projection's kernel permutation); on a GPU the caching allocator
+        keeps them either way."""
         c, size = feats[0].shape[1], stage.roi_size
         block = (max(1, ROI_BLOCK_BYTES // (c * size * size * feats[0].element_size()))
                  if rois.device.type == 'cpu' else max(len(rois), 1))
