@@ -116,10 +116,10 @@ def transpose_into(out: Tensor, src: Tensor) -> None:
     step = max(TILE_PIXELS,
                PASS_BYTES // (c * src.element_size()) // TILE_PIXELS * TILE_PIXELS)
     for a in range(0, whole, step):
-        k = min(step, whole - a)
-        tiles = src.new_empty(k // TILE_PIXELS, c, TILE_PIXELS)
-        tiles.copy_(src[:, a:a + k].unflatten(1, tiles.shape[::2]).transpose(0, 1))
-        out[a:a + k].view(k // TILE_PIXELS, TILE_PIXELS, c).copy_(tiles.transpose(1, 2))
+        n = min(step, whole - a) // TILE_PIXELS  # tiles in this pass
+        tiles = src.new_empty(n, c, TILE_PIXELS)
+        tiles.copy_(src[:, a:a + n * TILE_PIXELS].view(c, n, TILE_PIXELS).transpose(0, 1))
+        out[a:a + n * TILE_PIXELS].view(n, TILE_PIXELS, c).copy_(tiles.transpose(1, 2))
     if whole < p:  # the last p % 16 pixels
         out[whole:].copy_(src[:, whole:].t())
 
