@@ -60,8 +60,9 @@ class RoIProjection(nn.Conv2d):
             return super().forward(x)
         m, c, g = len(x), self.in_channels, self.groups
         weight = self.weight.view(g, self.out_channels // g, c // g, -1)  # (g, H/g, C/g, S*S)
-        if x.permute(0, 2, 3, 1).is_contiguous():  # a copy of runs of C/g values
-            x = x.permute(0, 2, 3, 1).reshape(m, -1, g, c // g)  # (M, S*S, g, C/g)
+        channel_last = x.permute(0, 2, 3, 1)  # (M, S, S, C)
+        if channel_last.is_contiguous():  # a copy of runs of C/g values
+            x = channel_last.reshape(m, -1, g, c // g)  # (M, S*S, g, C/g)
             x = x.permute(2, 0, 1, 3).reshape(g, m, -1)  # (g, M, S*S*C/g)
             weight = weight.permute(0, 3, 2, 1).reshape(g, x.shape[-1], -1)
         else:  # contiguous: a view
